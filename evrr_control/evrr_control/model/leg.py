@@ -1,0 +1,159 @@
+"""Leg kinematics of the 1-DOF platform for general l1, l2 (evrr_model.md §4).
+
+Geometry: the ankle sits at the origin, the hip directly above it on the vertical track at height
+h(q2); only the knee is actuated.  The knee interior angle is pi + q2, so
+
+    h^2 = l1^2 + l2^2 + 2 l1 l2 cos(q2).
+
+phi1 (shank) and phi2 (thigh) are the links' angles from the vertical, phi1 + phi2 = -q2, with
+
+    sin(phi1) = -l2 sin(q2)/h, cos(phi1) = (l1 + l2 cos q2)/h,
+    sin(phi2) = -l1 sin(q2)/h, cos(phi2) = (l2 + l1 cos q2)/h,
+
+(knee forward of the track, x > 0).  All derivatives below are analytic:
+phi1' = -l2 cos(phi2)/h, phi2' = -l1 cos(phi1)/h.  For l1 = l2 the links make -q2/2 with the
+vertical and y_CoM = C cos(q2/2)/M.
+"""
+
+from __future__ import annotations
+
+import math
+from types import ModuleType
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .mechanism import Value, is_scalar
+from .params import LegParams
+
+
+class Leg:
+    """y_CoM(q2), J = dy_CoM/dq2, J' = dJ/dq2, lambda = 1/J, and the terms the plant needs."""
+
+    def __init__(self, params: LegParams) -> None:
+        self.params = params
+        self.l1, self.l2 = float(params.l1), float(params.l2)
+        self.m1, self.m2, self.m3 = float(params.m1), float(params.m2), float(params.m3)
+        self.a1, self.a2 = params.com_offsets
+        self.i1, self.i2 = params.link_inertias
+        self.total_mass = params.total_mass
+
+    # -- core kinematics, written once for math (scalars) and numpy (arrays) ---------------
+    def _kin(self, q2, xp: ModuleType):
+        l1, l2, a1, a2 = self.l1, self.l2, self.a1, self.a2
+        cq, sq = xp.cos(q2), xp.sin(q2)
+        h = xp.sqrt(l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * cq)
+        ih = 1.0 / h
+        s1 = -l2 * sq * ih
+        c1 = (l1 + l2 * cq) * ih
+        s2 = -l1 * sq * ih
+        c2 = (l2 + l1 * cq) * ih
+        p1 = -l2 * c2 * ih  # dphi1/dq2
+        p2 = -l1 * c1 * ih  # dphi2/dq2
+        hp = -l1 * l2 * sq * ih
+        p1p = l2 * (s2 * p2 * h + c2 * hp) * ih * ih
+        p2p = l1 * (s1 * p1 * h + c1 * hp) * ih * ih
+        return h, s1, c1, s2, c2, p1, p2, hp, p1p, p2p
+
+    def _xp(self, q2) -> tuple[object, ModuleType]:
+        if is_scalar(q2):
+            return float(q2), math
+        return np.asarray(q2, dtype=float), np
+
+    # -- public API -------------------------------------------------------------------------
+    def link_angles(self, q2: ArrayLike) -> tuple[Value, Value]:
+        """(phi1, phi2): shank and thigh angles from the vertical, rad."""
+        q, xp = self._xp(q2)
+        _, s1, c1, s2, c2, *_ = self._kin(q, xp)
+        atan2 = math.atan2 if xp is math else np.arctan2
+        return atan2(s1, c1), atan2(s2, c2)
+
+    def hip_height(self, q2: ArrayLike) -> Value:
+        """Hip height above the ankle, m."""
+        q, xp = self._xp(q2)
+        l1, l2 = self.l1, self.l2
+        return xp.sqrt(l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * xp.cos(q))
+
+    def com_height(self, q2: ArrayLike) -> Value:
+        """y_CoM above the ankle, m."""
+        q, xp = self._xp(q2)
+        h, _, c1, _, c2, *_ = self._kin(q, xp)
+        return (self.m1 * self.a1 * c1 + self.m2 * (self.l1 * c1 + self.a2 * c2)
+                + self.m3 * h) / self.total_mass
+
+    def com_jacobian(self, q2: ArrayLike) -> Value:
+        """J = dy_CoM/dq2, m/rad (> 0 for q2 < 0)."""
+        q, xp = self._xp(q2)
+        _, s1, _, s2, _, p1, p2, hp, _, _ = self._kin(q, xp)
+        y1p = -self.a1 * s1 * p1
+        y2p = -self.l1 * s1 * p1 - self.a2 * s2 * p2
+        return (self.m1 * y1p + self.m2 * y2p + self.m3 * hp) / self.total_mass
+
+    def com_jacobian_derivative(self, q2: ArrayLike) -> Value:
+        """J' = dJ/dq2, m/rad^2."""
+        q, xp = self._xp(q2)
+        _, s1, c1, s2, c2, p1, p2, _, p1p, p2p = self._kin(q, xp)
+        u1 = c1 * p1 * p1 + s1 * p1p  # -(d^2 cos(phi1)/dq2^2)
+        u2 = c2 * p2 * p2 + s2 * p2p
+        y1pp = -self.a1 * u1
+        y2pp = -self.l1 * u1 - self.a2 * u2
+        hpp = -self.l1 * u1 - self.l2 * u2
+        return (self.m1 * y1pp + self.m2 * y2pp + self.m3 * hpp) / self.total_mass
+
+    def transmission_ratio(self, q2: ArrayLike) -> Value:
+        """lambda = 1/J (rad/m); inf where J = 0 (the straight leg), never a division error."""
+        J = self.com_jacobian(q2)
+        if is_scalar(J):
+            return math.inf if J == 0.0 else 1.0 / J
+        with np.errstate(divide="ignore"):
+            return np.where(J == 0.0, np.inf, 1.0 / np.where(J == 0.0, 1.0, J))
+
+    @property
+    def com_height_straight(self) -> float:
+        """y_CoM,s: CoM height with the leg straight (q2 = 0)."""
+        return float(self.com_height(0.0))
+
+    def generalized_inertia(self, q2: ArrayLike) -> tuple[Value, Value]:
+        """Stance inertia of the links about q2 (ankle fixed) and its derivative d/dq2.
+
+        m(q2) = sum m_i |dp_i/dq2|^2 + i1 phi1'^2 + i2 phi2'^2 (vertical and horizontal CoM
+        motion and link rotation; the torso moves only vertically).  No rotor term.
+        """
+        q, xp = self._xp(q2)
+        terms = self._inertia_terms(q, xp)
+        return terms[5], terms[6]
+
+    # -- plant support ----------------------------------------------------------------------
+    def _inertia_terms(self, q, xp: ModuleType):
+        l1, a1, a2, l2 = self.l1, self.a1, self.a2, self.l2
+        m1, m2, m3, i1, i2 = self.m1, self.m2, self.m3, self.i1, self.i2
+        h, s1, c1, s2, c2, p1, p2, hp, p1p, p2p = self._kin(q, xp)
+        u1 = c1 * p1 * p1 + s1 * p1p
+        u2 = c2 * p2 * p2 + s2 * p2p
+        w1 = -s1 * p1 * p1 + c1 * p1p  # d^2 sin(phi1)/dq2^2
+        w2 = -s2 * p2 * p2 + c2 * p2p
+        y1p = -a1 * s1 * p1
+        y1pp = -a1 * u1
+        x1p = a1 * c1 * p1
+        x1pp = a1 * w1
+        y2p = -l1 * s1 * p1 - a2 * s2 * p2
+        y2pp = -l1 * u1 - a2 * u2
+        x2p = l1 * c1 * p1 - a2 * c2 * p2
+        x2pp = l1 * w1 - a2 * w2
+        hpp = -l1 * u1 - l2 * u2
+        inv_m = 1.0 / self.total_mass
+        ycom = (m1 * a1 * c1 + m2 * (l1 * c1 + a2 * c2) + m3 * h) * inv_m
+        J = (m1 * y1p + m2 * y2p + m3 * hp) * inv_m
+        m_link = (m1 * (x1p * x1p + y1p * y1p) + m2 * (x2p * x2p + y2p * y2p) + m3 * hp * hp
+                  + i1 * p1 * p1 + i2 * p2 * p2)
+        dm_link = 2.0 * (m1 * (x1p * x1pp + y1p * y1pp) + m2 * (x2p * x2pp + y2p * y2pp)
+                         + m3 * hp * hpp + i1 * p1 * p1p + i2 * p2 * p2p)
+        Jp = (m1 * y1pp + m2 * y2pp + m3 * hpp) * inv_m
+        return ycom, J, Jp, h, hp, m_link, dm_link
+
+    def plant_terms(self, q2: float) -> tuple[float, float, float, float, float, float, float]:
+        """Scalar (y_CoM, J, J', h, h', m_link, dm_link/dq2) in one pass, for the plant."""
+        return self._inertia_terms(q2, math)
+
+    def __repr__(self) -> str:
+        return f"Leg({self.params!r})"

@@ -1,0 +1,124 @@
+"""Process runtime shared by every node's main(): network defaults, pre-flight checks,
+rclpy init, executor choice, clean shutdown on SIGINT/SIGTERM, exit codes.
+
+Exit codes: 0 clean, 2 bad configuration (environment, params file, parameter table),
+1 runtime failure. A node that fails its configuration never starts its work.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from collections.abc import Callable, Sequence
+
+import rclpy
+from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from .params import ParameterConfigError
+from .params_file import preflight
+from .ros_env import RosEnvironmentError, apply_network_defaults
+
+EXIT_OK = 0
+EXIT_RUNTIME_ERROR = 1
+EXIT_CONFIG_ERROR = 2
+
+EXECUTORS = ("single", "multi", "events")
+
+
+class ConfigurationError(ValueError):
+    """A node's configuration is unusable; raised before anything moves."""
+
+
+def make_executor(kind: str) -> Executor:
+    if kind == "single":
+        return SingleThreadedExecutor()
+    if kind == "multi":
+        return MultiThreadedExecutor(num_threads=2)
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    raise ConfigurationError(f"executor {kind!r} unknown; allowed: {', '.join(EXECUTORS)}")
+
+
+class EvrrNode(Node):
+    """A node that can end its own process (request_exit) and clean up (close)."""
+
+    def __init__(self, name: str, **kwargs) -> None:
+        super().__init__(name, **kwargs)
+        self.exit_requested = threading.Event()
+        self.exit_code = EXIT_OK
+
+    def request_exit(self, code: int = EXIT_OK) -> None:
+        self.exit_code = code
+        self.exit_requested.set()
+
+    def close(self) -> None:
+        """Stop the node's own threads and flush its outputs. Called once, before destroy."""
+
+
+def _fail(message: str, code: int) -> int:
+    print(f"error: {message}", file=sys.stderr, flush=True)
+    return code
+
+
+def run_node(
+    factory: Callable[[], EvrrNode],
+    argv: Sequence[str] | None = None,
+    executor: str = "single",
+) -> int:
+    """Run one node until SIGINT/SIGTERM or node.request_exit(); return the exit code."""
+    args = list(sys.argv if argv is None else argv)
+    try:
+        apply_network_defaults()
+        preflight(args)
+    except (RosEnvironmentError, ParameterConfigError) as exc:
+        return _fail(str(exc), EXIT_CONFIG_ERROR)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl argument / params parsing errors
+        return _fail(f"ROS initialisation failed: {exc}", EXIT_CONFIG_ERROR)
+
+    node: EvrrNode | None = None
+    exec_: Executor | None = None
+    code = EXIT_OK
+    stop = threading.Event()
+
+    def on_signal(signum, _frame) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            node = factory()
+        except (ParameterConfigError, ConfigurationError) as exc:
+            return _fail(str(exc), EXIT_CONFIG_ERROR)
+        exec_ = make_executor(executor)
+        exec_.add_node(node)
+        while not stop.is_set() and not node.exit_requested.is_set() and rclpy.ok():
+            exec_.spin_once(timeout_sec=0.05)
+        code = node.exit_code
+    except Exception as exc:
+        import traceback
+
+        traceback.print_exc()
+        code = _fail(f"{type(exc).__name__}: {exc}", EXIT_RUNTIME_ERROR)
+    finally:
+        if node is not None:
+            try:
+                node.close()
+            except Exception as exc:
+                print(f"error during close: {exc}", file=sys.stderr)
+                code = code or EXIT_RUNTIME_ERROR
+        # The executor must stop before rclpy.shutdown(), or the process aborts at exit.
+        if exec_ is not None:
+            exec_.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return code
