@@ -1,0 +1,217 @@
+"""evrr_jump: the main job. Starts the pipeline (driver on the sim backend, jump controller,
+monitor recording a bag), positions the knee, fires one jump, waits for landing, prints the
+jump report next to the paper's measured figures, writes the analysis plot, exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import rclpy
+from evrr_msgs_py.ros_env import RosEnvironmentError, apply_network_defaults
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from evrr_msgs_py import (
+    JumpCommand,
+    JumpCommandKind,
+    JumpPhase,
+    JumpReport,
+    PhaseTransition,
+    topics,
+)
+
+from .bringup import config_dir, jump_pipeline
+from .launcher import Launcher
+
+# evrr_model.md §7: what the paper measured on the 1-DOF platform.
+PAPER_MEASURED = {
+    "estimated_height_m": ("jump height", 0.63, "m"),
+    "peak_joint_torque_nm": ("peak joint torque", 250.0, "N m"),
+    "peak_joint_speed_rad_s": ("peak joint speed", 15.0, "rad/s"),
+    "peak_joint_power_w": ("peak joint power", 1500.0, "W"),
+    "max_motor_speed_rpm": ("max motor speed", 3000.0, "rpm"),
+}
+TERMINAL = (JumpPhase.DONE, JumpPhase.FAULT)
+
+
+class Operator(Node):
+    """Sends the jump commands and watches the phase and report topics."""
+
+    def __init__(self) -> None:
+        super().__init__("evrr_jump_operator")
+        self.phases: list[PhaseTransition] = []
+        self.report: JumpReport | None = None
+        self.changed = threading.Condition()
+        self.cmd_pub = self.create_publisher(
+            topics.JUMP_COMMAND.msg_type, topics.JUMP_COMMAND.name, topics.JUMP_COMMAND.qos)
+        self.create_subscription(topics.JUMP_PHASE.msg_type, topics.JUMP_PHASE.name,
+                                 self._on_phase, topics.JUMP_PHASE.qos)
+        self.create_subscription(topics.JUMP_REPORT.msg_type, topics.JUMP_REPORT.name,
+                                 self._on_report, topics.JUMP_REPORT.qos)
+
+    def _on_phase(self, msg) -> None:
+        t = PhaseTransition.from_msg(msg)
+        with self.changed:
+            if not self.phases or self.phases[-1] != t:
+                self.phases.append(t)
+                print(f"  phase {t.previous.value:>11} -> {t.phase.value:<11} ({t.reason})",
+                      flush=True)
+            self.changed.notify_all()
+
+    def _on_report(self, msg) -> None:
+        with self.changed:
+            self.report = JumpReport.from_msg(msg)
+            self.changed.notify_all()
+
+    @property
+    def phase(self) -> JumpPhase | None:
+        return self.phases[-1].phase if self.phases else None
+
+    def send(self, kind: JumpCommandKind) -> None:
+        self.cmd_pub.publish(JumpCommand(kind).to_msg())
+
+    def wait_for(self, predicate, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        with self.changed:
+            while not predicate():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.changed.wait(min(left, 0.1))
+        return True
+
+
+def format_report(report: JumpReport) -> str:
+    lines = ["", "Jump report (simulated 1-DOF platform)      simulated     paper measured"]
+    for key, (label, measured, unit) in PAPER_MEASURED.items():
+        value = getattr(report, key)
+        lines.append(f"  {label:<28} {value:>12.3f} {unit:<6} {measured:>8.3g} {unit}")
+    lines.append(f"  {'take-off angle':<28} {report.takeoff_angle_rad:>12.3f} rad")
+    lines.append(f"  {'take-off time':<28} {report.takeoff_time_s:>12.3f} s")
+    lines.append(f"  {'take-off CoM velocity':<28} {report.takeoff_com_velocity_m_s:>12.3f} m/s")
+    for phase, dur in report.phase_durations_s.items():
+        lines.append(f"  time in {phase:<20} {dur:>12.3f} s")
+    if not report.complete:
+        lines.append(f"  PARTIAL report: {report.missing}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="evrr_jump", description=__doc__)
+    parser.add_argument("--backend", choices=("sim", "canopen"), default="sim")
+    parser.add_argument("--out-dir", type=Path, default=None,
+                        help="run directory (default runs/<UTC time>)")
+    parser.add_argument("--config-dir", type=Path, default=None)
+    parser.add_argument("--timeout", type=float, default=60.0, help="seconds for the whole job")
+    parser.add_argument("--no-plot", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        apply_network_defaults()
+    except RosEnvironmentError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    out_dir = args.out_dir or Path("runs") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    bag_dir = out_dir / "bag"
+    cfg = args.config_dir or config_dir()
+    for name in ("platform_1dof.yaml", "driver.yaml", "jump_controller.yaml", "monitor.yaml"):
+        if not (cfg / name).is_file():
+            print(f"error: params file {cfg / name} missing", file=sys.stderr)
+            return 2
+
+    launcher = Launcher(jump_pipeline(cfg, args.backend, bag_dir), log_dir=out_dir / "logs")
+    print(f"[evrr_jump] starting pipeline ({args.backend} backend), logs in {out_dir / 'logs'}",
+          flush=True)
+    launcher.start()
+    rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    op = Operator()
+    executor = SingleThreadedExecutor()
+    executor.add_node(op)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    interrupted = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: interrupted.set())
+
+    code = 1
+    t_end = time.monotonic() + args.timeout
+    try:
+        code = run_sequence(op, launcher, interrupted, t_end)
+    finally:
+        executor.shutdown(timeout_sec=1.0)  # before rclpy.shutdown, or the process aborts
+        op.destroy_node()
+        rclpy.try_shutdown()
+        codes = launcher.stop()
+        print(f"[evrr_jump] nodes stopped: {codes}", flush=True)
+    if op.report is not None:
+        print(format_report(op.report), flush=True)
+    print(f"[evrr_jump] bag: {bag_dir}", flush=True)
+    if code == 0 and not args.no_plot:
+        code = analyse(bag_dir, out_dir)
+    return code
+
+
+def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
+                 t_end: float) -> int:
+    def left() -> float:
+        return max(0.0, t_end - time.monotonic())
+
+    def alive() -> bool:
+        failed = launcher.failed()
+        if failed is not None:
+            print(f"error: node {failed.spec.name} exited ({failed.process.returncode}); "
+                  f"see its log", file=sys.stderr)
+        return failed is None and not interrupted.is_set()
+
+    # The controller publishes its (latched) phase once it is up: that is our readiness signal.
+    if not op.wait_for(lambda: op.phase is not None or not alive(), min(30.0, left())):
+        print("error: jump_controller did not come up", file=sys.stderr)
+        return 1
+    if not alive():
+        return 1
+    print("[evrr_jump] positioning", flush=True)
+    op.send(JumpCommandKind.POSITION)
+    if not op.wait_for(lambda: op.phase in (JumpPhase.READY, JumpPhase.FAULT) or not alive(),
+                       min(20.0, left())):
+        print(f"error: not positioned in time (phase {op.phase})", file=sys.stderr)
+        return 1
+    if op.phase != JumpPhase.READY:
+        print(f"error: positioning ended in {op.phase}", file=sys.stderr)
+        return 1
+    print("[evrr_jump] jump", flush=True)
+    op.send(JumpCommandKind.START)
+    if not op.wait_for(lambda: op.phase in TERMINAL or not alive(), min(20.0, left())):
+        print(f"error: the jump did not finish in time (phase {op.phase})", file=sys.stderr)
+        return 1
+    if not op.wait_for(lambda: op.report is not None or not alive(), min(10.0, left())):
+        print("error: no jump report from the monitor", file=sys.stderr)
+        return 1
+    if op.phase == JumpPhase.FAULT:
+        print(f"error: the jump ended in a fault: {op.phases[-1].reason}", file=sys.stderr)
+        return 1
+    report = op.report
+    if report is None or not math.isfinite(report.estimated_height_m):
+        return 1
+    return 0
+
+
+def analyse(bag_dir: Path, out_dir: Path) -> int:
+    from evrr_control.analysis.analyze_cli import main as analyze_main
+
+    png = out_dir / "jump_analysis.png"
+    code = analyze_main([str(bag_dir), "--png", str(png)])
+    if code == 0:
+        print(f"[evrr_jump] plot: {png}", flush=True)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
