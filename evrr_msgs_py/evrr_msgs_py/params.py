@@ -12,7 +12,12 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
@@ -137,7 +142,8 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Para
             f"{where}: unknown parameter(s) {', '.join(unknown)}; "
             f"declared: {', '.join(s.name for s in specs)}"
         )
-    values: dict[str, ParamValue] = {}
+    # Check every override before declaring anything: a rejected configuration must not leave
+    # a node with some parameters declared (and announced on /parameter_events).
     for spec in specs:
         override = overrides.get(spec.name)
         if override is not None:
@@ -146,6 +152,8 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Para
             if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
                 overrides[spec.name] = Parameter(spec.name, value=float(value))
             spec.check_value(overrides[spec.name].value, where)
+    values: dict[str, ParamValue] = {}
+    for spec in specs:
         try:
             param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
         except (InvalidParameterTypeException, InvalidParameterValueException, ParameterException) as exc:
@@ -153,6 +161,19 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Para
                 f"{where}: parameter '{spec.name}' ({spec.type_name}, {spec.allowed_text()}): {exc}"
             ) from exc
         values[spec.name] = param.value
+    # Later sets (ros2 param set) get the same checks: rclpy itself enforces only the ranges.
+    by_name = {s.name: s for s in specs}
+
+    def check_set(params: list[Parameter]) -> SetParametersResult:
+        for param in params:
+            if param.name in by_name:
+                try:
+                    by_name[param.name].check_value(param.value, where)
+                except ParameterConfigError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(check_set)
     return values
 
 

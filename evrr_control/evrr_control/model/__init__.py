@@ -31,6 +31,13 @@ from .params import (
     platform_leg,
     platform_mechanism,
 )
+from .plant import PlantState, PlatformPlant
+from .takeoff import (
+    JumpResult,
+    simulate_jump,
+    simulate_jump_batch,
+    simulate_jump_scalar_reference,
+)
 
 __all__ = [
     "PLATFORM_1DOF",
@@ -40,6 +47,7 @@ __all__ = [
     "FixedRatio",
     "FixedRatioParams",
     "Homing",
+    "JumpResult",
     "Leg",
     "LegParams",
     "ModelParameterError",
@@ -47,6 +55,8 @@ __all__ = [
     "MotorParams",
     "PeakRatio",
     "PlantParams",
+    "PlantState",
+    "PlatformPlant",
     "Transmission",
     "check_knee_angle",
     "default_motor",
@@ -59,4 +69,7 @@ __all__ = [
     "platform_mechanism",
     "rad_s_to_rpm",
     "rpm_to_rad_s",
+    "simulate_jump",
+    "simulate_jump_batch",
+    "simulate_jump_scalar_reference",
 ]

@@ -18,6 +18,7 @@ vertical and y_CoM = C cos(q2/2)/M.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from types import ModuleType
 
 import numpy as np
@@ -40,7 +41,7 @@ class Leg:
 
     # -- core kinematics, written once for math (scalars) and numpy (arrays) ---------------
     def _kin(self, q2, xp: ModuleType):
-        l1, l2, a1, a2 = self.l1, self.l2, self.a1, self.a2
+        l1, l2 = self.l1, self.l2
         cq, sq = xp.cos(q2), xp.sin(q2)
         h = xp.sqrt(l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * cq)
         ih = 1.0 / h
@@ -153,7 +154,68 @@ class Leg:
 
     def plant_terms(self, q2: float) -> tuple[float, float, float, float, float, float, float]:
         """Scalar (y_CoM, J, J', h, h', m_link, dm_link/dq2) in one pass, for the plant."""
-        return self._inertia_terms(q2, math)
+        return self.make_plant_terms()(float(q2))
+
+    def make_plant_terms(self) -> Callable[[float], tuple[float, ...]]:
+        """A fast scalar function q2 -> (y_CoM, J, J', h, h', m_link, dm_link/dq2).
+
+        Compact closed form of the same quantities (constants bound once; ~70 float operations),
+        for the 1 kHz plant.  With H = h^2, u = l2 + l1 cos q2, v = l1 + l2 cos q2:
+        phi1' = -l2 u / H, phi2' = -l1 v / H, and the stance inertia of the links is
+        m_link = A1 phi1'^2 + A2 phi2'^2 - 2 A12 cos(q2) phi1' phi2' + m3 h'^2, with
+        A1 = m1 a1^2 + i1 + m2 l1^2 (the shank turns about the ankle, the knee point carries
+        the thigh), A2 = m2 a2^2 + i2, A12 = m2 l1 a2.  M y_CoM = (B1 v + B2 u)/h + m3 h with
+        B1 = m1 a1 + m2 l1, B2 = m2 a2.
+        """
+        l1, l2, a1, a2 = self.l1, self.l2, self.a1, self.a2
+        m1, m2, m3, i1, i2 = self.m1, self.m2, self.m3, self.i1, self.i2
+        inv_m = 1.0 / self.total_mass
+        L0 = l1 * l1 + l2 * l2
+        L12 = l1 * l2
+        A1 = m1 * a1 * a1 + i1 + m2 * l1 * l1
+        A2 = m2 * a2 * a2 + i2
+        c_uu = A1 * l2 * l2  # N = c_uu u^2 + c_vv v^2 - c_uv cos(q) u v + c_ss sin(q)^2 H
+        c_vv = A2 * l1 * l1
+        c_uv = 2.0 * m2 * l1 * a2 * L12
+        c_ss = m3 * L12 * L12
+        B1 = m1 * a1 + m2 * l1
+        B2 = m2 * a2
+        Bs = B1 * l2 + B2 * l1
+        cos, sin, sqrt = math.cos, math.sin, math.sqrt
+
+        def terms(q: float) -> tuple[float, float, float, float, float, float, float]:
+            cq = cos(q)
+            sq = sin(q)
+            H = L0 + 2.0 * L12 * cq
+            h = sqrt(H)
+            iH = 1.0 / H
+            ih = 1.0 / h
+            ih3 = ih * iH
+            Hp = -2.0 * L12 * sq
+            Hpp = -2.0 * L12 * cq
+            u = l2 + l1 * cq
+            v = l1 + l2 * cq
+            up = -l1 * sq
+            vp = -l2 * sq
+            P = B1 * v + B2 * u
+            Pp = -Bs * sq
+            Ppp = -Bs * cq
+            ycom = (P * ih + m3 * h) * inv_m
+            J = (Pp * ih - 0.5 * P * Hp * ih3 + 0.5 * m3 * Hp * ih) * inv_m
+            Jp = (Ppp * ih - (Pp * Hp + 0.5 * P * Hpp) * ih3 + 0.75 * P * Hp * Hp * ih3 * iH
+                  + 0.5 * m3 * (Hpp * ih - 0.5 * Hp * Hp * ih3)) * inv_m
+            hp = 0.5 * Hp * ih
+            uv = u * v
+            N = c_uu * u * u + c_vv * v * v - c_uv * cq * uv + c_ss * sq * sq * H
+            Np = (2.0 * (c_uu * u * up + c_vv * v * vp)
+                  - c_uv * (-sq * uv + cq * (up * v + u * vp))
+                  + c_ss * sq * (2.0 * cq * H + sq * Hp))
+            iH2 = iH * iH
+            m_link = N * iH2
+            dm_link = (Np - 2.0 * N * Hp * iH) * iH2
+            return ycom, J, Jp, h, hp, m_link, dm_link
+
+        return terms
 
     def __repr__(self) -> str:
         return f"Leg({self.params!r})"

@@ -46,13 +46,17 @@ def _non_negative(field: str, value: object) -> float:
 
 def _in_range(field: str, value: object, lo: float, hi: float, *, lo_open: bool = False,
               hi_open: bool = False) -> float:
-    v = _real(field, value)
+    left = "(" if lo_open else "["
+    right = ")" if hi_open else "]"
+    allowed = f"a real number in {left}{lo:.6g}, {hi:.6g}{right}"
+    try:
+        v = _real(field, value)
+    except ModelParameterError:
+        raise ModelParameterError(field, value, allowed) from None
     bad_lo = v <= lo if lo_open else v < lo
     bad_hi = v >= hi if hi_open else v > hi
     if bad_lo or bad_hi:
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
-        raise ModelParameterError(field, value, f"in {left}{lo:.6g}, {hi:.6g}{right}")
+        raise ModelParameterError(field, value, allowed)
     return v
 
 

@@ -1,0 +1,46 @@
+# driver_node: the drive backend and the 1 kHz loop. Use together with platform_1dof.yaml (the
+# shared model.* parameters under '/**'). Table and meaning: evrr_drivers/driver_node.py
+# (DRIVER_PARAM_SPECS, SIM_PARAM_SPECS) and evrr_drivers/canopen_backend/config.py; every key
+# here is declared by the node and every declared parameter is here (checked by
+# tests/test_driver_node.py). SI units unless the name says otherwise.
+driver_node:
+  ros__parameters:
+    backend: sim                    # sim | canopen
+    control_rate_hz: 1000           # [100, 2000] Hz; the drive's and the plant's period
+    watchdog_ms: 5.0                # [1, 100] ms without a fresh command (stream started, drive enabled) -> zero current, then quick stop
+    iq_limit_a: 92.0                # [0.1, 500] A; commands beyond +-iq_limit_a are clamped, counted and warned (1/s)
+    command_nan_policy: safe_stop   # NaN/inf command: safe_stop | reject (drop, count; previous stays in force)
+    command_max_age_cycles: 1       # [1, 63]; 1 = only a command answering the previous cycle's state is applied, older ones are counted late and dropped
+    sched_priority: 50              # [0, 99] SCHED_FIFO priority of the loop thread; 0 = don't ask; warns if not permitted
+    cpu_affinity: [-1]              # CPUs for the loop thread, e.g. [1]; [-1] (or []) = no pinning; warns if not permitted
+    lock_memory: true               # mlockall(MCL_CURRENT|MCL_FUTURE); warns if not permitted
+    spin_us: 0                      # [0, 200] us: wake early and busy-wait to the deadline (CPU for jitter)
+    executor: single                # single | events (rclpy executor for subscriptions and timers)
+
+    # sim backend: the simulated Elmo drive on the model's plant (evrr_drivers.sim.SimElmoConfig)
+    sim.q2_0: -2.27                 # [-pi, 0] rad initial knee angle (0 = straight)
+    sim.q2_dot_0: 0.0               # rad/s initial knee speed
+    sim.current_loop_tau: 0.0003    # s, current-loop first-order lag
+    sim.rated_current: 30.0         # A, 0x6075 (per-mille base of target torque / current actual)
+    sim.encoder_bits: 18            # bit
+    sim.peak_current: 0.0           # A, current-loop clamp; 0 = the motor's iq_peak
+    sim.overcurrent_trip: 0.0       # A, |Iq command| tripping fault 0x2310; 0 = 1.25 x peak
+    sim.overspeed_limit: 628.3185307179587   # rad/s (6000 rpm), |omega_m| tripping fault 0x8400
+    sim.undervoltage_limit: 40.0    # V, bus voltage tripping fault 0x3220
+    sim.bus_voltage: 0.0            # V; 0 = the motor's bus voltage
+    sim.quick_stop_time: 0.01       # s, peak current to zero in quick stop
+    sim.quick_stop_option_code: 2   # 0x605A
+    sim.encoder_offset: 0.0         # rad, encoder reading at theta_m = 0
+    sim.velocity_source: encoder    # encoder (position differences) | plant
+
+    # canopen backend: a real Elmo over python-can (or canopen.emulate: an emulated slave)
+    canopen.interface: socketcan    # python-can interface: socketcan, pcan, kvaser, virtual, ...
+    canopen.channel: can0           # socketcan: can0; pcan: PCAN_USBBUS1; virtual: any name
+    canopen.bitrate: 1000000        # bit/s
+    canopen.node_id: 1              # [1, 127]
+    canopen.sdo_timeout_s: 0.3      # s per SDO during set-up
+    canopen.reply_fraction: 0.8     # TPDO deadline after SYNC, fraction of the period
+    canopen.max_missed_cycles: 10   # periods without fresh TPDOs -> DISCONNECTED
+    canopen.heartbeat_ms: 0         # 0x1017 producer heartbeat; 0 = off
+    canopen.mode_timeout_s: 0.5     # s for 0x6061 to show cyclic synchronous torque
+    canopen.emulate: false          # true: emulated Elmo slave on an in-process virtual bus

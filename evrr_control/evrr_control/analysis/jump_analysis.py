@@ -1,0 +1,314 @@
+"""Recompute a recorded jump from the raw motor state with the model (evrr_model.md §6).
+
+The bag's own /evrr/knee_state etc. are not trusted: q2, omega_J, tau_J, P_J and the CoM
+velocity are computed again from /evrr/motor_state (motor angle, speed, Iq actual) with the
+knee the bag was recorded with (the monitor stores its model.* parameters in the bag's
+custom_data 'evrr.model_parameters'; a params file overrides them; the presets otherwise), and
+the jump report is rebuilt from those samples and /evrr/jump_phase. The recorded knee state and
+report, when present, are compared with the recomputation.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from evrr_msgs_py.drive import ContractError, CurrentCommand, MotorState
+from evrr_msgs_py.jump import JumpPhase, JumpReport, PhaseTransition
+from evrr_msgs_py.knee import KneeState
+from evrr_msgs_py.params import ParameterConfigError
+from evrr_msgs_py.params_file import load_params_file
+
+from evrr_msgs_py import topics
+
+from ..model.motor import rad_s_to_rpm
+from ..monitor.formulas import DEFAULT_MIN_RATIO, KneeMonitorModel, KneeSample
+from ..monitor.report import JumpReportBuilder, PhaseInterval, Takeoff
+from ..platform_params import MODEL_PARAM_SPECS, PREFIX, Platform, build_platform
+from .bag_reader import Bag
+
+MODEL_PARAMS_KEY = "evrr.model_parameters"
+REQUIRED_TOPICS = (topics.MOTOR_STATE, topics.JUMP_PHASE, topics.CURRENT_COMMAND)
+_MODEL_SPECS = {s.name: s for s in MODEL_PARAM_SPECS}
+
+
+@dataclass
+class SampleStats:
+    count: int = 0
+    duration_s: float = math.nan
+    median_period_s: float = math.nan
+    max_gap_periods: float = math.nan  # largest stamp step in median periods
+    non_monotonic: int = 0
+
+
+@dataclass
+class KneeStateCheck:
+    matched: int = 0
+    max_abs_tau_diff_nm: float = math.nan
+    max_abs_q2_diff_rad: float = math.nan
+
+
+@dataclass
+class JumpAnalysis:
+    bag_path: Path
+    model_source: str
+    model: KneeMonitorModel
+    platform: Platform
+    series: dict[str, np.ndarray]  # stamp_ns and the KneeSample fields, whole recording
+    command_stamps_ns: np.ndarray
+    command_iq: np.ndarray
+    transitions: list[PhaseTransition]
+    intervals: list[PhaseInterval]
+    report: JumpReport
+    takeoff: Takeoff | None
+    jumps: int
+    missing_topics: list[str]
+    problems: list[str]
+    stats: SampleStats
+    recorded_report: JumpReport | None = None
+    knee_check: KneeStateCheck = field(default_factory=KneeStateCheck)
+
+    @property
+    def complete(self) -> bool:
+        return self.report.complete and not self.missing_topics
+
+    @property
+    def t0_ns(self) -> int:
+        burst = [t.stamp_ns for t in self.transitions if t.phase == JumpPhase.BURST]
+        if burst:
+            return burst[-1]
+        stamps = self.series["stamp_ns"]
+        return int(stamps[0]) if stamps.size else 0
+
+
+# --------------------------------------------------------------------------- the model
+def model_values_from_files(paths: Sequence[Path]) -> dict[str, Any]:
+    """'model.*' parameters of ROS params files (any section), checked against the table."""
+    values: dict[str, Any] = {}
+    for path in paths:
+        for section, params in load_params_file(Path(path)).items():
+            for key, value in params.items():
+                if not str(key).startswith(PREFIX + "."):
+                    continue
+                spec = _MODEL_SPECS.get(key)
+                if spec is None:
+                    raise ParameterConfigError(
+                        f"params file {path}: unknown model parameter '{key}' in '{section}'")
+                spec.check_value(value, f"params file {path}")
+                values[key] = float(value) if isinstance(spec.default, float) else value
+    return values
+
+
+def platform_for(bag: Bag, overrides: Mapping[str, Any] | None = None,
+                 override_source: str = "") -> tuple[Platform, str]:
+    """The knee to recompute with: presets <- the bag's recorded model <- overrides."""
+    values = {s.name: s.default for s in MODEL_PARAM_SPECS}
+    source = "model presets"
+    text = bag.raw.custom_data.get(MODEL_PARAMS_KEY)
+    if text:
+        try:
+            recorded = json.loads(text)
+            values.update({k: v for k, v in recorded.items() if k in _MODEL_SPECS})
+            source = "the bag's recorded model parameters"
+        except (json.JSONDecodeError, AttributeError):
+            bag.problems.append(f"custom_data {MODEL_PARAMS_KEY} unreadable: using presets")
+    if overrides:
+        values.update(overrides)
+        source = override_source or "given parameters"
+    return build_platform(values), source
+
+
+# --------------------------------------------------------------------------- recompute
+def _motor_states(bag: Bag) -> tuple[list[MotorState], int]:
+    states, bad = [], 0
+    for _, msg in bag.get(topics.MOTOR_STATE.name):
+        try:
+            states.append(MotorState.from_msg(msg))
+        except (ContractError, AttributeError, TypeError, ValueError):
+            bad += 1
+    states.sort(key=lambda s: s.stamp_ns)
+    return states, bad
+
+
+def _transitions(bag: Bag) -> tuple[list[PhaseTransition], int]:
+    out, bad = [], 0
+    for _, msg in bag.get(topics.JUMP_PHASE.name):
+        try:
+            out.append(PhaseTransition.from_msg(msg))
+        except (ContractError, AttributeError, TypeError, ValueError):
+            bad += 1
+    out.sort(key=lambda t: t.stamp_ns)
+    return out, bad
+
+
+def _sample_stats(stamps: np.ndarray) -> SampleStats:
+    st = SampleStats(count=int(stamps.size))
+    if stamps.size >= 2:
+        d = np.diff(stamps).astype(float) * 1e-9
+        st.duration_s = float((stamps[-1] - stamps[0]) * 1e-9)
+        st.non_monotonic = int(np.sum(d <= 0))
+        positive = d[d > 0]
+        if positive.size:
+            st.median_period_s = float(np.median(positive))
+            st.max_gap_periods = float(np.max(positive) / st.median_period_s)
+    return st
+
+
+def _recorded_report(bag: Bag) -> JumpReport | None:
+    msgs = bag.get(topics.JUMP_REPORT.name)
+    if not msgs:
+        return None
+    try:
+        return JumpReport.from_msg(msgs[-1][1])
+    except (ContractError, AttributeError, TypeError, ValueError):
+        return None
+
+
+def _knee_check(bag: Bag, series: dict[str, np.ndarray]) -> KneeStateCheck:
+    check = KneeStateCheck()
+    index = {int(s): i for i, s in enumerate(series["stamp_ns"])}
+    dtau, dq = [], []
+    for _, msg in bag.get(topics.KNEE_STATE.name):
+        try:
+            ks = KneeState.from_msg(msg)
+        except (ContractError, AttributeError, TypeError, ValueError):
+            continue
+        i = index.get(ks.stamp_ns)
+        if i is None:
+            continue
+        dtau.append(abs(ks.tau_j - series["tau_j"][i]))
+        dq.append(abs(ks.q2 - series["q2"][i]))
+    if dtau:
+        check.matched = len(dtau)
+        check.max_abs_tau_diff_nm = float(max(dtau))
+        check.max_abs_q2_diff_rad = float(max(dq))
+    return check
+
+
+def analyse(bag: Bag, platform: Platform, model_source: str = "",
+            min_ratio: float = DEFAULT_MIN_RATIO) -> JumpAnalysis:
+    model = KneeMonitorModel(platform.transmission, platform.leg, platform.kt,
+                             platform.plant_params.g, min_ratio)
+    problems = list(bag.problems)
+    missing = [t.name for t in REQUIRED_TOPICS if not bag.get(t.name)]
+    states, bad_states = _motor_states(bag)
+    if bad_states:
+        problems.append(f"{bad_states} motor_state message(s) do not fit the contract")
+    transitions, bad_tr = _transitions(bag)
+    if bad_tr:
+        problems.append(f"{bad_tr} jump_phase message(s) do not fit the contract")
+
+    stamps = np.array([s.stamp_ns for s in states], dtype=np.int64)
+    series = model.series([s.motor_angle for s in states], [s.motor_speed for s in states],
+                          [s.iq_actual for s in states])
+    series["stamp_ns"] = stamps
+
+    commands = []
+    for _, msg in bag.get(topics.CURRENT_COMMAND.name):
+        try:
+            commands.append(CurrentCommand.from_msg(msg))
+        except (ContractError, AttributeError, TypeError, ValueError):
+            continue
+    commands.sort(key=lambda c: c.answers_stamp_ns)
+
+    builder = JumpReportBuilder(model, max_samples=max(10, len(states) + 10))
+    # Samples and transitions merged by stamp: a transition out of done/fault resets the
+    # builder, so the report is of the last jump in the bag.
+    events: list[tuple[int, int, Any]] = [(t.stamp_ns, 0, t) for t in transitions]
+    events += [(int(stamps[i]), 1, i) for i in range(stamps.size)]
+    events.sort(key=lambda e: (e[0], e[1]))
+    fields = ("q2", "omega_j", "tau_j", "power", "com_velocity", "motor_speed", "motor_torque",
+              "iq", "ratio")
+    for stamp, kind, item in events:
+        if kind == 0:
+            builder.add_transition(item)
+        else:
+            builder.add_sample(KneeSample(stamp, *(float(series[f][item]) for f in fields)))
+    report = builder.build()
+    if missing:
+        report.complete = False
+        note = "missing topic(s): " + ", ".join(missing)
+        report.missing = "; ".join(x for x in (note, report.missing) if x)
+    last = int(stamps[-1]) if stamps.size else None
+    return JumpAnalysis(
+        bag_path=bag.path, model_source=model_source, model=model, platform=platform,
+        series=series,
+        command_stamps_ns=np.array([c.answers_stamp_ns for c in commands], dtype=np.int64),
+        command_iq=np.array([c.iq_command for c in commands], dtype=float),
+        transitions=transitions, intervals=builder.phase_intervals(last),
+        report=report, takeoff=builder.takeoff(),
+        jumps=sum(1 for t in transitions if t.phase == JumpPhase.BURST),
+        missing_topics=missing, problems=problems, stats=_sample_stats(stamps),
+        recorded_report=_recorded_report(bag), knee_check=_knee_check(bag, series),
+    )
+
+
+# --------------------------------------------------------------------------- output
+def _fmt(value: float, scale: float = 1.0, digits: int = 4) -> str:
+    return "n/a" if not math.isfinite(value) else f"{value * scale:.{digits}g}"
+
+
+def format_analysis(a: JumpAnalysis) -> str:
+    r = a.report
+    deg = 180.0 / math.pi
+    lines = [f"EVRR-K jump analysis of {a.bag_path}", f"  model: {a.model_source}"]
+    st = a.stats
+    lines.append(f"  motor_state samples: {st.count} over {_fmt(st.duration_s)} s, median period "
+                 f"{_fmt(st.median_period_s, 1e3)} ms, largest gap {_fmt(st.max_gap_periods, 1, 3)}"
+                 f" periods")
+    lines.append(f"  phase transitions: {len(a.transitions)}; jumps (bursts): {a.jumps}"
+                 + ("; report of the last" if a.jumps > 1 else ""))
+    rows = [
+        ("peak joint torque", _fmt(r.peak_joint_torque_nm), "N m"),
+        ("peak joint speed", _fmt(r.peak_joint_speed_rad_s), "rad/s"),
+        ("peak joint power", _fmt(r.peak_joint_power_w), "W"),
+        ("max motor speed", _fmt(r.max_motor_speed_rpm), "rpm"),
+        ("take-off angle", f"{_fmt(r.takeoff_angle_rad)} rad ({_fmt(r.takeoff_angle_rad, deg)}",
+         "deg)"),
+        ("take-off time (from burst)", _fmt(r.takeoff_time_s), "s"),
+        ("take-off CoM velocity", _fmt(r.takeoff_com_velocity_m_s), "m/s"),
+        ("estimated jump height H", _fmt(r.estimated_height_m), "m"),
+    ]
+    lines += [f"  {name:<28} {value:>14} {unit}" for name, value, unit in rows]
+    for phase, dur in r.phase_durations_s.items():
+        lines.append(f"  time in {phase:<20} {dur:>14.4f} s")
+    if a.knee_check.matched:
+        lines.append(f"  recorded knee_state vs recomputed: {a.knee_check.matched} samples, max "
+                     f"|d tau_J| = {a.knee_check.max_abs_tau_diff_nm:.3g} N m, max |d q2| = "
+                     f"{a.knee_check.max_abs_q2_diff_rad:.3g} rad")
+    if a.recorded_report is not None:
+        rec = a.recorded_report
+        lines.append(f"  monitor's recorded report: {'complete' if rec.complete else 'partial'}"
+                     f", H = {_fmt(rec.estimated_height_m)} m, peak tau_J = "
+                     f"{_fmt(rec.peak_joint_torque_nm)} N m")
+    for p in a.problems:
+        lines.append(f"  note: {p}")
+    lines.append("  report: complete" if a.complete else f"  PARTIAL report: {r.missing}")
+    return "\n".join(lines)
+
+
+def analysis_json(a: JumpAnalysis) -> dict[str, Any]:
+    def clean(v: Any) -> Any:
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+
+    r = a.report
+    return {
+        "bag": str(a.bag_path),
+        "model_source": a.model_source,
+        "complete": a.complete,
+        "missing": r.missing,
+        "missing_topics": a.missing_topics,
+        "problems": a.problems,
+        "report": {k: clean(v) for k, v in r.numeric_items()},
+        "phase_durations_s": r.phase_durations_s,
+        "jumps": a.jumps,
+        "samples": {k: clean(v) for k, v in vars(a.stats).items()},
+        "knee_state_check": {k: clean(v) for k, v in vars(a.knee_check).items()},
+        "max_motor_speed_rad_s": clean(float(r.max_motor_speed_rpm) / float(rad_s_to_rpm(1.0)))
+        if math.isfinite(r.max_motor_speed_rpm) else None,
+    }

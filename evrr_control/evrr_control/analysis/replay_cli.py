@@ -1,0 +1,179 @@
+"""replay: republish a bag's topics with their recorded timing, so the monitor or any node can
+be run again on recorded data.
+
+    replay BAG [--rate R] [--topics T ...] [--exclude T ...] [--delay S] [--linger S]
+               [--ros-args ...]
+
+Messages go out in log-time order, message i at start + (log_i - log_0) / R, as the recorded
+CDR bytes (no re-serialisation; header stamps stay as recorded), each topic on a publisher of
+its own type with the contract QoS (other topics: the QoS recorded in the bag, else reliable,
+volatile, depth 10). --delay waits for subscribers to discover the publishers before the first
+message; --linger keeps the publishers (latched topics) alive after the last one.
+To re-run the monitor on a bag: replay BAG --topics /evrr/motor_state /evrr/current_command
+/evrr/jump_phase (the monitor publishes the rest itself).
+Exit codes: 0 done, 2 bad input (not a bag, unknown topic, bad option), 1 failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+EXIT_OK = 0
+EXIT_RUNTIME = 1
+EXIT_BAD_INPUT = 2
+
+
+@dataclass
+class ReplayStats:
+    published: int = 0
+    max_late_s: float = 0.0
+    wall_s: float = 0.0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="replay", description=__doc__.split("\n\n")[0])
+    p.add_argument("bag", type=Path, help="bag directory or .mcap file")
+    p.add_argument("--rate", type=float, default=1.0,
+                   help="playback speed factor (2 = twice as fast), in [0.01, 100]")
+    p.add_argument("--topics", nargs="+", default=None, help="only these topics")
+    p.add_argument("--exclude", nargs="+", default=[], help="not these topics")
+    p.add_argument("--delay", type=float, default=1.0,
+                   help="seconds between creating the publishers and the first message")
+    p.add_argument("--linger", type=float, default=0.5,
+                   help="seconds to stay up after the last message")
+    return p
+
+
+def _split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(our options, ROS arguments from --ros-args on)."""
+    if "--ros-args" in argv:
+        i = argv.index("--ros-args")
+        return argv[:i], argv[i:]
+    return argv, []
+
+
+def message_class(type_name: str) -> type:
+    """rclpy message class of 'pkg/msg/Type'."""
+    try:
+        pkg, kind, name = type_name.split("/")
+        return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+    except (ValueError, ImportError, AttributeError) as exc:
+        raise LookupError(f"message type {type_name!r} not importable: {exc}") from exc
+
+
+def _qos_from_recorded(profiles: list[dict[str, Any]]):
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    if not profiles:
+        return QoSProfile(depth=10)
+    p = profiles[0]
+    try:
+        return QoSProfile(
+            history=HistoryPolicy[str(p.get("history", "keep_last")).upper()],
+            depth=max(1, int(p.get("depth", 10))),
+            reliability=ReliabilityPolicy[str(p.get("reliability", "reliable")).upper()],
+            durability=DurabilityPolicy[str(p.get("durability", "volatile")).upper()],
+        )
+    except (KeyError, ValueError):
+        return QoSProfile(depth=10)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args_all = list(sys.argv[1:] if argv is None else argv)
+    ours, ros_args = _split_ros_args(args_all)
+    args = build_parser().parse_args(ours)
+    if not 0.01 <= args.rate <= 100.0:
+        print(f"error: --rate {args.rate} outside [0.01, 100]", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.delay < 0 or args.linger < 0:
+        print("error: --delay and --linger must be >= 0", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    from .bag_reader import BagReadError, read_raw
+
+    try:
+        bag = read_raw(args.bag)
+    except BagReadError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    names = set(bag.topics) if args.topics is None else set(args.topics)
+    unknown = sorted(names - set(bag.topics))
+    if unknown:
+        print(f"error: topic(s) {', '.join(unknown)} not in the bag; it holds: "
+              f"{', '.join(sorted(bag.topics))}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    names -= set(args.exclude)
+    for p in bag.problems:
+        print(f"note: {p}", file=sys.stderr)
+
+    from evrr_msgs_py import topics as contract
+
+    plan: dict[str, tuple[type, Any]] = {}
+    for name in sorted(names):
+        info = bag.topics[name]
+        spec = contract.BY_NAME.get(name)
+        try:
+            cls = spec.msg_type if spec is not None else message_class(info.type_name)
+        except LookupError as exc:
+            print(f"error: topic {name}: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        qos = spec.qos if spec is not None else _qos_from_recorded(info.offered_qos)
+        plan[name] = (cls, qos)
+    messages = [m for m in bag.messages if m.topic in plan]
+    print(f"replaying {len(messages)} messages on {len(plan)} topic(s) from {args.bag} at "
+          f"rate {args.rate:g}", flush=True)
+
+    from evrr_msgs_py.runtime import EXIT_OK as RUN_OK
+    from evrr_msgs_py.runtime import EvrrNode, run_node
+
+    stats = ReplayStats()
+
+    class ReplayNode(EvrrNode):
+        def __init__(self) -> None:
+            super().__init__("replay")
+            self.pubs = {n: self.create_publisher(cls, n, qos) for n, (cls, qos) in plan.items()}
+            self._thread = threading.Thread(target=self._play, name="replay", daemon=True)
+            self._stop = threading.Event()
+            self._thread.start()
+
+        def _play(self) -> None:
+            try:
+                if self._stop.wait(args.delay):
+                    return
+                start = time.monotonic()
+                t_first = messages[0].log_time_ns if messages else 0
+                for m in messages:
+                    due = start + (m.log_time_ns - t_first) * 1e-9 / args.rate
+                    wait = due - time.monotonic()
+                    if wait > 0 and self._stop.wait(wait):
+                        return
+                    stats.max_late_s = max(stats.max_late_s, time.monotonic() - due)
+                    self.pubs[m.topic].publish(m.data)
+                    stats.published += 1
+                stats.wall_s = time.monotonic() - start
+                self._stop.wait(args.linger)
+                self.request_exit(RUN_OK)
+            except Exception as exc:  # report, and end the process with a failure code
+                print(f"error: replay failed: {exc!r}", file=sys.stderr, flush=True)
+                self.request_exit(EXIT_RUNTIME)
+
+        def close(self) -> None:
+            self._stop.set()
+            self._thread.join(timeout=2.0)
+
+    code = run_node(ReplayNode, ["replay", *ros_args])
+    print(f"published {stats.published} of {len(messages)} messages in {stats.wall_s:.3f} s "
+          f"(latest {stats.max_late_s * 1e3:.2f} ms behind schedule)", flush=True)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,154 @@
+"""jump_controller: the phase state machine on the topics (evrr_model.md §7).
+
+Subscribes /evrr/motor_state (answers every state at once, from the callback, with a
+/evrr/current_command stamped with the state's stamp), /evrr/drive_status and
+/evrr/jump_command; publishes every phase transition on /evrr/jump_phase (latched) and the
+power-state requests the state machine makes on /evrr/drive_request. A wall-clock timer
+faults the controller when the motor-state stream stops for stale_state_ms.
+
+    jump_controller [--executor single|events|multi] --ros-args --params-file FILE ...
+
+Exit codes (evrr_msgs_py.runtime): 0 clean, 2 bad parameters (before anything is published),
+1 runtime failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+
+from evrr_msgs_py.drive import (
+    ContractError,
+    CurrentCommand,
+    DriveRequest,
+    DriveRequestKind,
+    DriveStatus,
+    MotorState,
+)
+from evrr_msgs_py.jump import JumpCommand, JumpPhase, PhaseTransition
+from evrr_msgs_py.params import declare_parameters
+from evrr_msgs_py.runtime import EXECUTORS, EvrrNode, run_node
+from evrr_msgs_py.topics import (
+    CURRENT_COMMAND,
+    DRIVE_REQUEST,
+    DRIVE_STATUS,
+    JUMP_COMMAND,
+    JUMP_PHASE,
+    MOTOR_STATE,
+    TopicSpec,
+)
+
+from .config import NODE_NAME
+from .core import StepOutput
+from .factory import ALL_PARAM_SPECS, build_state_machine
+
+
+class JumpControllerNode(EvrrNode):
+    def __init__(self, name: str = NODE_NAME) -> None:
+        super().__init__(name)
+        where = f"node '{self.get_fully_qualified_name()}'"
+        # All validation first: a bad configuration raises before any topic exists.
+        values = declare_parameters(self, ALL_PARAM_SPECS)
+        self.machine = build_state_machine(values, where)
+        cfg = self.machine.config
+        log = self.get_logger()
+
+        self._cmd_pub = self._publisher(CURRENT_COMMAND)
+        self._phase_pub = self._publisher(JUMP_PHASE)
+        self._request_pub = self._publisher(DRIVE_REQUEST)
+        self._last_rx = time.monotonic()
+        self._bad_states = 0
+        self._subscribe(MOTOR_STATE, self._on_motor_state)
+        self._subscribe(DRIVE_STATUS, self._on_drive_status)
+        self._subscribe(JUMP_COMMAND, self._on_jump_command)
+        # The driver has its own (faster) command watchdog; this one catches a dead state stream.
+        self.create_timer(max(0.002, cfg.stale_state_s / 2.0), self._watchdog)
+
+        self._publish_transition(PhaseTransition(JumpPhase.IDLE, JumpPhase.IDLE,
+                                                 "controller started", 0))
+        log.info(f"jump controller ready: q2_0 = {cfg.q2_0:g} rad, take-off detection at "
+                 f"{cfg.q2_takeoff_detect:g} rad, iq_peak = {cfg.iq_peak:g} A, auto_start = "
+                 f"{cfg.auto_start}")
+
+    def _publisher(self, spec: TopicSpec):
+        return self.create_publisher(spec.msg_type, spec.name, spec.qos)
+
+    def _subscribe(self, spec: TopicSpec, callback) -> None:
+        self.create_subscription(spec.msg_type, spec.name, callback, spec.qos)
+
+    # -- callbacks ----------------------------------------------------------------------------
+    def _on_motor_state(self, msg) -> None:
+        try:
+            state = MotorState.from_msg(msg)
+        except ContractError as exc:
+            # Not answered: the stale watchdog faults if only bad states keep coming.
+            self._bad_states += 1
+            if self._bad_states == 1 or self._bad_states % 1000 == 0:
+                self.get_logger().error(f"malformed motor state ignored ({self._bad_states}): {exc}")
+            return
+        self._last_rx = time.monotonic()
+        out = self.machine.step(state)
+        self._cmd_pub.publish(CurrentCommand(state.stamp_ns, out.iq_command).to_msg())
+        self._publish_effects(out)
+
+    def _on_drive_status(self, msg) -> None:
+        try:
+            self.machine.set_drive_status(DriveStatus.from_msg(msg))
+        except ContractError as exc:
+            self.get_logger().error(f"malformed drive status ignored: {exc}")
+
+    def _on_jump_command(self, msg) -> None:
+        log = self.get_logger()
+        try:
+            command = JumpCommand.from_msg(msg)
+        except ContractError as exc:
+            log.warning(f"rejected jump command: {exc}")
+            return
+        result = self.machine.handle_command(command.kind)
+        if result.accepted:
+            log.info(f"jump command '{command.kind.value}' accepted: {result.reason}")
+        else:
+            log.warning(f"rejected jump command '{command.kind.value}': {result.reason}")
+        if result.transition is not None:
+            self._publish_transition(result.transition)
+        if result.drive_request is not None:
+            self._request(result.drive_request)
+
+    def _watchdog(self) -> None:
+        out = self.machine.check_stale(time.monotonic() - self._last_rx)
+        if out is not None:
+            self._publish_effects(out)
+
+    # -- outputs ------------------------------------------------------------------------------
+    def _publish_effects(self, out: StepOutput) -> None:
+        if out.transition is not None:
+            self._publish_transition(out.transition)
+        if out.drive_request is not None:
+            self._request(out.drive_request)
+
+    def _request(self, kind: DriveRequestKind) -> None:
+        self._request_pub.publish(DriveRequest(kind).to_msg())
+
+    def _publish_transition(self, tr: PhaseTransition) -> None:
+        self._phase_pub.publish(tr.to_msg())
+        text = f"phase {tr.previous.value} -> {tr.phase.value}: {tr.reason} (q2 = {tr.q2:.4f} rad)"
+        if tr.phase is JumpPhase.FAULT:
+            self.get_logger().error(text)
+        else:
+            self.get_logger().info(text)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="jump_controller", add_help=False)
+    parser.add_argument("--executor", choices=EXECUTORS, default="single")
+    # Only what precedes --ros-args is ours; ROS arguments pass through untouched.
+    split = args.index("--ros-args") if "--ros-args" in args else len(args)
+    own, rest = parser.parse_known_args(args[1:split])
+    return run_node(JumpControllerNode, [args[0], *rest, *args[split:]], executor=own.executor)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,341 @@
+"""Higher-fidelity hybrid plant of the 1-DOF platform (evrr_model.md §4), for the simulated drive.
+
+Coordinates: the knee angle q2 and the foot (ankle) height y_a above the ground; the hip slides on
+the vertical track directly above the ankle (the platform keeps the leg in its vertical plane and
+the ankle under the hip, also in flight).  Kinetic energy
+
+    T = 1/2 M y_a_d^2 + M J(q2) y_a_d q2_d + 1/2 m(q2) q2_d^2,
+    m(q2) = m_link(q2) + J_rotor k(q2)^2
+
+(m_link: vertical and horizontal CoM motion of the links, their rotation as uniform rods, the
+torso's vertical motion; the rotor's kinetic energy 1/2 J_rotor (k q2_d)^2, whose Lagrangian
+term 1/2 m' q2_d^2 contains J_rotor k k' q2_d^2).  Potential M g (y_a + y_CoM(q2)).
+
+Generalized forces on q2: the joint torque from the motor torque tau_m, k tau_m * eta when the
+motor drives the joint (tau_m * q2_d >= 0) and k tau_m / eta when it is back-driven (the screw's
+efficiency acts on the power flowing through it; the rotor's inertial torque is reflected
+loss-free); the hard stops (stiff unilateral spring-dampers below q2_min and above q2_max); track
+friction on the hip's vertical speed (viscous + smoothed Coulomb).
+
+Phases:
+- stance: y_a = 0 holds exactly (1 DOF); the ground force is the constraint force
+  F_g = M (J q2_dd + J' q2_d^2 + g) - F_friction.  Take-off when F_g reaches zero (located within
+  the substep by linear interpolation of F_g, the substep is re-integrated up to it).
+- flight: 2 DOF (y_a, q2), the knee still actuated, the CoM ballistic (friction aside).
+- touchdown: when the foot reaches the ground (located the same way) an impulse at the foot
+  stops it (restitution ``ground_restitution``, 0 = plastic); the generalized momentum of q2,
+  M J y_a_d + m q2_d, is conserved through the impulse, so the knee is jolted into flexion.
+
+Integration: fixed-step RK4, ``params.substeps`` substeps per ``dt``, motor torque held over the
+period; deterministic, pure-float inner loop (no arrays allocated per step).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from .errors import ModelParameterError
+from .leg import Leg
+from .mechanism import Transmission, make_transmission
+from .motor import MotorModel
+from .params import PLATFORM_1DOF, PlantParams, _positive, check_knee_angle
+
+STANCE = "stance"
+FLIGHT = "flight"
+_MIN_BOUNCE_SPEED = 1e-3  # m/s: slower rebounds are treated as plastic (no Zeno bouncing)
+_MAX_SWITCHES = 4  # phase switches allowed within one substep
+
+
+@dataclass(slots=True)
+class PlantState:
+    """Plant state after a step.  Heights above the ground, m; velocities m/s and rad/s."""
+
+    t: float
+    q2: float
+    q2_dot: float
+    theta_m: float  # motor angle from the transmission, motor_angle(q2), homing applied
+    omega_m: float  # k(q2) * q2_dot
+    y_com: float
+    y_com_dot: float
+    hip_height: float
+    in_contact: bool
+    ground_force: float  # N, 0 in flight
+    phase: str  # "stance" | "flight"
+    at_hard_stop: bool
+    foot_height: float = 0.0
+    foot_velocity: float = 0.0
+    joint_torque: float = 0.0  # N m, the motor's torque delivered at the knee (after efficiency)
+
+
+def _ratio_function(transmission: Transmission) -> Callable[[float], tuple[float, float]]:
+    fast = getattr(transmission, "ratio_and_derivative", None)
+    if fast is not None:
+        return fast
+    return lambda q: (float(transmission.ratio(q)), float(transmission.ratio_derivative(q)))
+
+
+class PlatformPlant:
+    """The simulated platform: step(motor_torque) advances exactly dt."""
+
+    def __init__(self, leg: Leg, transmission: Transmission, motor: MotorModel,
+                 params: PlantParams, dt: float = 1e-3, q2_0: float = -2.27) -> None:
+        self.leg = leg
+        self.transmission = transmission
+        self.motor = motor
+        self.params = params
+        self.dt = _positive("dt", dt)
+        if self.dt > 0.1:
+            raise ModelParameterError("dt", dt, "in (0, 0.1] s")
+        self._h = self.dt / params.substeps
+        self._n_sub = params.substeps
+        self._terms = leg.make_plant_terms()
+        self._ratio = _ratio_function(transmission)
+        self._M = leg.total_mass
+        self._Mg = leg.total_mass * params.g
+        self._Jr = motor.rotor_inertia
+        self._eta = params.screw_efficiency
+        self._inv_eta = 1.0 / params.screw_efficiency
+        self._cv = params.track_viscous
+        self._cc = params.track_coulomb
+        self._v_eps = params.coulomb_velocity_scale
+        self._q_min = params.q2_min
+        self._q_max = params.q2_max
+        self._k_hs = params.hard_stop_stiffness
+        self._d_hs = params.hard_stop_damping
+        self._e = params.ground_restitution
+        self._accel = self._build_accel()
+        self.reset(q2_0)
+
+    @classmethod
+    def platform(cls, dt: float = 1e-3, q2_0: float = -2.27,
+                 params: PlantParams | None = None) -> PlatformPlant:
+        """The experiment's platform (§7) with the default motor."""
+        return cls(Leg(PLATFORM_1DOF["leg"]()), make_transmission(PLATFORM_1DOF["mechanism"]()),
+                   MotorModel(PLATFORM_1DOF["motor"]()),
+                   params if params is not None else PLATFORM_1DOF["plant"](), dt, q2_0)
+
+    # -- dynamics ---------------------------------------------------------------------------
+    def _build_accel(self) -> Callable[[float, float, float, float, bool],
+                                        tuple[float, float, float, float]]:
+        """The right-hand side as a closure over constants (cheaper than attribute loads)."""
+        terms, ratio = self._terms, self._ratio
+        M, Mg, Jr = self._M, self._Mg, self._Jr
+        eta, inv_eta = self._eta, self._inv_eta
+        cv, cc, v_eps = self._cv, self._cc, self._v_eps
+        q_min, q_max, k_hs, d_hs = self._q_min, self._q_max, self._k_hs, self._d_hs
+
+        def accel(q: float, qd: float, yad: float, tau_m: float,
+                  flight: bool) -> tuple[float, float, float, float]:
+            """(q2_dd, y_a_dd, ground force, joint torque from the motor) at one state."""
+            _, J, Jp, _, hp, m_link, dm_link = terms(q)
+            k, kp = ratio(q)
+            m = m_link + Jr * k * k
+            dm = dm_link + 2.0 * Jr * k * kp
+            tau_j = k * tau_m * (eta if tau_m * qd >= 0.0 else inv_eta)
+            tau = tau_j
+            if q < q_min:
+                t_hs = k_hs * (q_min - q) - d_hs * qd
+                if t_hs > 0.0:
+                    tau += t_hs
+            elif q > q_max:
+                t_hs = -k_hs * (q - q_max) - d_hs * qd
+                if t_hs < 0.0:
+                    tau += t_hs
+            vh = yad + hp * qd  # hip vertical speed
+            f_fr = -(cv * vh + cc * vh / (abs(vh) + v_eps))
+            MJ = M * J
+            qd2 = qd * qd
+            fq = tau + f_fr * hp - Mg * J - 0.5 * dm * qd2
+            if not flight:
+                qdd = fq / m
+                return qdd, 0.0, MJ * qdd + M * Jp * qd2 + Mg - f_fr, tau_j
+            fy = f_fr - Mg - M * Jp * qd2
+            inv_det = 1.0 / (M * m - MJ * MJ)
+            return (M * fq - MJ * fy) * inv_det, (m * fy - MJ * fq) * inv_det, 0.0, tau_j
+
+        return accel
+
+    def _rk4_stance(self, q: float, qd: float, h: float, tau_m: float,
+                    a1: float) -> tuple[float, float]:
+        """One RK4 step of the constrained (stance) ODE; a1 is q2_dd at the start."""
+        acc = self._accel
+        hh = 0.5 * h
+        q2, qd2 = q + hh * qd, qd + hh * a1
+        a2 = acc(q2, qd2, 0.0, tau_m, False)[0]
+        q3, qd3 = q + hh * qd2, qd + hh * a2
+        a3 = acc(q3, qd3, 0.0, tau_m, False)[0]
+        q4, qd4 = q + h * qd3, qd + h * a3
+        a4 = acc(q4, qd4, 0.0, tau_m, False)[0]
+        s = h / 6.0
+        return (q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qd4),
+                qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4))
+
+    def _rk4_flight(self, q: float, qd: float, ya: float, yad: float, h: float, tau_m: float,
+                    a1: float, b1: float) -> tuple[float, float, float, float]:
+        """One RK4 step of the flight ODE; (a1, b1) are (q2_dd, y_a_dd) at the start."""
+        acc = self._accel
+        hh = 0.5 * h
+        q2, qd2, yd2 = q + hh * qd, qd + hh * a1, yad + hh * b1  # no force depends on y_a
+        a2, b2, _, _ = acc(q2, qd2, yd2, tau_m, True)
+        q3, qd3, yd3 = q + hh * qd2, qd + hh * a2, yad + hh * b2
+        a3, b3, _, _ = acc(q3, qd3, yd3, tau_m, True)
+        q4, qd4, yd4 = q + h * qd3, qd + h * a3, yad + h * b3
+        a4, b4, _, _ = acc(q4, qd4, yd4, tau_m, True)
+        s = h / 6.0
+        return (q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qd4),
+                qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4),
+                ya + s * (yad + 2.0 * yd2 + 2.0 * yd3 + yd4),
+                yad + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4))
+
+    def _touchdown(self, q: float, qd: float, yad: float) -> None:
+        """Foot impulse at the ground; conserves the q2 momentum M J y_a_d + m q2_d."""
+        _, J, _, _, _, m_link, _ = self._terms(q)
+        k, _ = self._ratio(q)
+        m = m_link + self._Jr * k * k
+        yad_after = -self._e * yad if yad < 0.0 else yad
+        if yad_after < _MIN_BOUNCE_SPEED:
+            yad_after = 0.0
+        self._qd = qd + self._M * J * (yad - yad_after) / m
+        self._q = q
+        self._ya = 0.0
+        self._yad = yad_after
+        self._contact = yad_after == 0.0
+
+    def _advance(self, h: float, tau_m: float, depth: int = 0) -> None:
+        """Advance one substep of length h, handling take-off and touchdown inside it.
+
+        depth bounds the phase switches within one substep (no endless chattering).  In stance
+        the evaluation at the end of a substep (needed for the take-off test) is kept as the
+        next substep's first RK4 stage.
+        """
+        q, qd, ya, yad = self._q, self._qd, self._ya, self._yad
+        if self._contact:
+            if self._k1 is not None:
+                a1, fg0 = self._k1
+            else:
+                a1, _, fg0, _ = self._accel(q, qd, 0.0, tau_m, False)
+            self._k1 = None
+            if fg0 <= 0.0 and depth < _MAX_SWITCHES:  # the ground cannot pull: leave it now
+                self._contact = False
+                self._advance(h, tau_m, depth + 1)
+                return
+            q1, qd1 = self._rk4_stance(q, qd, h, tau_m, a1)
+            a_end, _, fg1, _ = self._accel(q1, qd1, 0.0, tau_m, False)
+            if fg1 > 0.0 or fg0 <= 0.0:
+                self._q, self._qd = q1, qd1
+                self._k1 = (a_end, fg1)
+                return
+            # Take-off inside the substep: integrate up to F_g = 0, then fly the rest.
+            s = fg0 / (fg0 - fg1)
+            self._q, self._qd = self._rk4_stance(q, qd, s * h, tau_m, a1)
+            self._ya, self._yad = 0.0, 0.0
+            self._contact = False
+            rest = (1.0 - s) * h
+            if rest > 0.0:
+                self._advance(rest, tau_m, depth + 1)
+            return
+        a1, b1, _, _ = self._accel(q, qd, yad, tau_m, True)
+        q1, qd1, ya1, yad1 = self._rk4_flight(q, qd, ya, yad, h, tau_m, a1, b1)
+        if ya1 >= 0.0 or depth >= _MAX_SWITCHES:
+            self._q, self._qd, self._ya, self._yad = q1, qd1, ya1, yad1
+            return
+        # Touchdown inside the substep: fly up to y_a = 0, apply the impact, continue.
+        s = ya / (ya - ya1) if ya > 0.0 else 0.0
+        q_td, qd_td, _, yad_td = self._rk4_flight(q, qd, ya, yad, s * h, tau_m, a1, b1)
+        self._touchdown(q_td, qd_td, min(yad_td, 0.0))
+        rest = (1.0 - s) * h
+        if rest > 0.0:
+            self._advance(rest, tau_m, depth + 1)
+
+    # -- public API -----------------------------------------------------------------------------
+    def reset(self, q2: float, q2_dot: float = 0.0, foot_height: float = 0.0,
+              foot_velocity: float = 0.0, t: float = 0.0) -> PlantState:
+        """Place the leg at (q2, q2_dot); foot on the ground (stance) unless foot_height > 0."""
+        self._q = check_knee_angle("q2", q2)
+        if not math.isfinite(q2_dot):
+            raise ModelParameterError("q2_dot", q2_dot, "a finite number (rad/s)")
+        if not (math.isfinite(foot_height) and foot_height >= 0.0):
+            raise ModelParameterError("foot_height", foot_height, ">= 0 m")
+        if not math.isfinite(foot_velocity):
+            raise ModelParameterError("foot_velocity", foot_velocity, "a finite number (m/s)")
+        self._qd = float(q2_dot)
+        self._ya = float(foot_height)
+        self._yad = float(foot_velocity) if foot_height > 0.0 else 0.0
+        self._contact = foot_height == 0.0
+        self._t = float(t)
+        self._last_tau_m = 0.0
+        self._k1: tuple[float, float] | None = None
+        self._state = self._make_state(0.0)
+        return self._state
+
+    def step(self, motor_torque: float) -> PlantState:
+        """Hold motor_torque (N m at the motor shaft) for dt; return the new state.
+
+        The torque is applied as given: envelope and current limits belong to the drive
+        (MotorModel.achievable_current / max_torque).
+        """
+        tau_m = float(motor_torque)
+        if not math.isfinite(tau_m):
+            raise ModelParameterError("motor_torque", motor_torque, "a finite number (N m)")
+        if tau_m != self._last_tau_m:
+            self._k1 = None  # the cached first stage was computed with the old torque
+        self._last_tau_m = tau_m
+        h = self._h
+        for _ in range(self._n_sub):
+            self._advance(h, tau_m)
+        self._t += self.dt
+        self._state = self._make_state(tau_m)
+        return self._state
+
+    @property
+    def state(self) -> PlantState:
+        return self._state
+
+    def _make_state(self, tau_m: float) -> PlantState:
+        q, qd, ya, yad = self._q, self._qd, self._ya, self._yad
+        ycom, J, _, h, _, _, _ = self._terms(q)
+        k, _ = self._ratio(q)
+        if self._contact:
+            _, _, f_g, tau_j = self._accel(q, qd, 0.0, tau_m, False)
+            if f_g < 0.0:
+                f_g = 0.0
+        else:
+            f_g = 0.0
+            tau_j = self._accel(q, qd, yad, tau_m, True)[3]
+        return PlantState(
+            t=self._t, q2=q, q2_dot=qd,
+            theta_m=float(self.transmission.motor_angle(q)), omega_m=k * qd,
+            y_com=ya + ycom, y_com_dot=yad + J * qd, hip_height=ya + h,
+            in_contact=self._contact, ground_force=f_g,
+            phase=STANCE if self._contact else FLIGHT,
+            at_hard_stop=q < self._q_min or q > self._q_max,
+            foot_height=ya, foot_velocity=yad, joint_torque=tau_j,
+        )
+
+    def energy(self) -> float:
+        """Total mechanical energy (J): links, torso and rotor kinetic energy, gravity, and the
+        hard stops' spring energy.  Ground at y = 0."""
+        q, qd, ya, yad = self._q, self._qd, self._ya, self._yad
+        ycom, J, _, _, _, m_link, _ = self._terms(q)
+        k, _ = self._ratio(q)
+        M = self._M
+        m = m_link + self._Jr * k * k
+        kinetic = 0.5 * M * yad * yad + M * J * yad * qd + 0.5 * m * qd * qd
+        potential = self._Mg * (ya + ycom)
+        if q < self._q_min:
+            potential += 0.5 * self._k_hs * (self._q_min - q) ** 2
+        elif q > self._q_max:
+            potential += 0.5 * self._k_hs * (q - self._q_max) ** 2
+        return kinetic + potential
+
+    @property
+    def takeoff_energy(self) -> float:
+        """W = 1/2 M y_CoM_d^2 + M g y_CoM of the current state (paper Eq. 13)."""
+        s = self._state
+        return 0.5 * self._M * s.y_com_dot**2 + self._Mg * s.y_com
+
+    def __repr__(self) -> str:
+        return (f"PlatformPlant(dt={self.dt}, substeps={self._n_sub}, "
+                f"transmission={self.transmission!r})")

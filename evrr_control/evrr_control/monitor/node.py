@@ -1,0 +1,300 @@
+"""monitor: the knee's joint quantities, the jump report and the bag (evrr_model.md §6).
+
+Subscribes /evrr/motor_state, /evrr/current_command, /evrr/jump_phase; publishes per motor
+state /evrr/knee_state (q2, omega_J, tau_J), /evrr/joint_power and /evrr/com_velocity; the jump
+report (latched) when the jump reaches done or fault, and a partial one at shutdown if the
+jump was not finished. With record=true every contract topic (/evrr/* and /diagnostics) goes
+raw into a rosbag2 MCAP bag (evrr_control.recording) written by its own thread, closed cleanly
+on SIGINT/SIGTERM. Parameters: MONITOR_PARAM_SPECS below plus the shared 'model.*' table
+(config/monitor.yaml and config/platform_1dof.yaml).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from evrr_msgs_py.drive import ContractError, CurrentCommand, MotorState
+from evrr_msgs_py.jump import JumpReport, PhaseTransition
+from evrr_msgs_py.knee import ComVelocity, JointPower, KneeState
+from evrr_msgs_py.params import ParameterConfigError, ParamSpec, declare_parameters
+from evrr_msgs_py.params_file import load_params_file, params_files_in
+from evrr_msgs_py.runtime import (
+    EXECUTORS,
+    EXIT_CONFIG_ERROR,
+    ConfigurationError,
+    EvrrNode,
+    run_node,
+)
+from evrr_msgs_py.stamps import time_from_ns
+
+from evrr_msgs_py import topics
+
+from ..platform_params import MODEL_PARAM_SPECS, PREFIX, build_platform
+from ..recording.mcap_bag import BagWriterError, McapBagWriter
+from ..recording.recorder import BagRecorder, serialize_for_bag
+from .formulas import DEFAULT_MIN_RATIO, KneeMonitorModel, KneeSample
+from .report import TERMINAL_PHASES, JumpReportBuilder
+
+NODE_NAME = "monitor"
+DIAG_NAME = "evrr/monitor"
+
+MONITOR_PARAM_SPECS: list[ParamSpec] = [
+    ParamSpec("record", True, "record every /evrr topic and /diagnostics to a bag"),
+    ParamSpec("bag_dir", "", "bag output directory (must not exist or be empty); "
+              "'' = runs/<UTC time>/bag under the working directory"),
+    ParamSpec("bag_chunk_size", 65536, "MCAP chunk size: a crash loses at most the chunk "
+              "being filled", unit="bytes", min=1024, max=64 * 2**20),
+    ParamSpec("bag_flush_period", 0.25, "longest time a message waits in an unfinished chunk",
+              unit="s", min=0.001, max=60.0),
+    ParamSpec("bag_queue_size", 200000, "messages the writer thread may fall behind before "
+              "dropping (counted, warned)", min=1000, max=10_000_000),
+    ParamSpec("bag_depth", 1000, "history depth of the recorder's subscriptions",
+              min=10, max=100_000),
+    ParamSpec("min_ratio", DEFAULT_MIN_RATIO, "floor of |k(q2)| in omega_J = omega_m / k "
+              "(guarded division; k >= 1.28 inside the platform's travel)", min=1e-6, max=100.0),
+    ParamSpec("report_max_samples", 120000, "motor-state samples kept for one jump's report",
+              min=1000, max=10_000_000),
+    ParamSpec("diagnostics_period", 1.0, "period of the monitor's /diagnostics status",
+              unit="s", min=0.1, max=60.0),
+    ParamSpec("executor", "events", "rclpy executor (events: least CPU per message)",
+              choices=EXECUTORS),
+]
+PARAM_SPECS: list[ParamSpec] = MONITOR_PARAM_SPECS + MODEL_PARAM_SPECS
+_SPECS = {s.name: s for s in PARAM_SPECS}
+
+
+def default_bag_dir(now: datetime | None = None) -> Path:
+    stamp = (now or datetime.now(UTC)).strftime("%Y%m%dT%H%M%SZ")
+    return Path("runs") / stamp / "bag"
+
+
+class MonitorNode(EvrrNode):
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        values = declare_parameters(self, PARAM_SPECS)
+        self.values = values
+        platform = build_platform(values)
+        self.model = KneeMonitorModel(platform.transmission, platform.leg, platform.kt,
+                                      platform.plant_params.g, float(values["min_ratio"]))
+        self.builder = JumpReportBuilder(self.model, int(values["report_max_samples"]))
+        self._report_sent = False
+        self.last_report: JumpReport | None = None
+        self.bad_samples = 0
+        self.commands = 0
+        self.last_command: CurrentCommand | None = None
+        self._last_warn = 0.0
+
+        self.recorder: BagRecorder | None = None
+        if values["record"]:
+            self.recorder = self._start_recorder(values)
+
+        self._knee_pub = self.create_publisher(
+            topics.KNEE_STATE.msg_type, topics.KNEE_STATE.name, topics.KNEE_STATE.qos)
+        self._power_pub = self.create_publisher(
+            topics.JOINT_POWER.msg_type, topics.JOINT_POWER.name, topics.JOINT_POWER.qos)
+        self._com_pub = self.create_publisher(
+            topics.COM_VELOCITY.msg_type, topics.COM_VELOCITY.name, topics.COM_VELOCITY.qos)
+        self._report_pub = self.create_publisher(
+            topics.JUMP_REPORT.msg_type, topics.JUMP_REPORT.name, topics.JUMP_REPORT.qos)
+        self._diag_pub = self.create_publisher(
+            topics.DIAGNOSTICS.msg_type, topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.qos)
+        # Messages updated in place each sample (cheaper than building new ones at 1 kHz).
+        self._knee_msg = KneeState(0, 0.0, 0.0, 0.0).to_msg()
+        self._power_msg = JointPower(0.0).to_msg()
+        self._com_msg = ComVelocity(0, 0.0).to_msg()
+
+        self.create_subscription(topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name,
+                                 self._on_motor_state, topics.MOTOR_STATE.qos)
+        self.create_subscription(topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name,
+                                 self._on_command, topics.CURRENT_COMMAND.qos)
+        self.create_subscription(topics.JUMP_PHASE.msg_type, topics.JUMP_PHASE.name,
+                                 self._on_phase, topics.JUMP_PHASE.qos)
+        self.create_timer(float(values["diagnostics_period"]), self._publish_diagnostics)
+        self.get_logger().info(
+            f"monitoring {topics.MOTOR_STATE.name}; K_T={platform.kt:.5g} N m/A, "
+            f"M={self.model.total_mass:.4g} kg; "
+            + (f"recording to {self.recorder.bag_dir.resolve()}" if self.recorder
+               else "not recording (record=false)"))
+
+    # -- set-up ---------------------------------------------------------------------------
+    def _start_recorder(self, values: dict[str, Any]) -> BagRecorder:
+        bag_dir = Path(str(values["bag_dir"])) if values["bag_dir"] else default_bag_dir()
+        custom = {
+            "evrr.recorded_by": "evrr_control monitor",
+            "evrr.model_parameters": json.dumps(
+                {k: v for k, v in values.items() if k.startswith(PREFIX + ".")}, sort_keys=True),
+        }
+        try:
+            writer = McapBagWriter(
+                bag_dir, chunk_size=int(values["bag_chunk_size"]),
+                flush_period_s=float(values["bag_flush_period"]),
+                queue_size=int(values["bag_queue_size"]), custom_data=custom)
+            writer.open()
+        except BagWriterError as exc:
+            raise ConfigurationError(f"node '{NODE_NAME}': parameter 'bag_dir': {exc}") from exc
+        return BagRecorder(self, writer, topics.ALL_TOPICS, depth_floor=int(values["bag_depth"]),
+                           message_info=values["executor"] != "events")
+
+    # -- callbacks ----------------------------------------------------------------------------
+    def _on_motor_state(self, msg) -> None:
+        try:
+            state = MotorState.from_msg(msg)
+        except ContractError as exc:
+            self.bad_samples += 1
+            self._warn(f"motor state rejected ({self.bad_samples} so far): {exc}")
+            return
+        if not (math.isfinite(state.motor_angle) and math.isfinite(state.motor_speed)
+                and math.isfinite(state.iq_actual)):
+            self.bad_samples += 1
+            self._warn(f"non-finite motor state rejected ({self.bad_samples} so far)")
+            return
+        sample = self.model.sample(state.stamp_ns, state.motor_angle, state.motor_speed,
+                                   state.iq_actual)
+        self._publish_sample(sample, msg.header.stamp)
+        self.builder.add_sample(sample)
+
+    def _publish_sample(self, s: KneeSample, stamp) -> None:
+        k = self._knee_msg
+        k.header.stamp = stamp
+        k.position[0] = s.q2
+        k.velocity[0] = s.omega_j
+        k.effort[0] = s.tau_j
+        self._knee_pub.publish(k)
+        self._power_msg.data = s.power
+        self._power_pub.publish(self._power_msg)
+        c = self._com_msg
+        c.header.stamp = stamp
+        c.twist.linear.z = s.com_velocity
+        self._com_pub.publish(c)
+
+    def _on_command(self, msg) -> None:
+        try:
+            self.last_command = CurrentCommand.from_msg(msg)
+            self.commands += 1
+        except ContractError as exc:
+            self._warn(f"current command not understood: {exc}")
+
+    def _on_phase(self, msg) -> None:
+        try:
+            transition = PhaseTransition.from_msg(msg)
+        except ContractError as exc:
+            self._warn(f"jump phase not understood: {exc}")
+            return
+        new_jump = (transition.previous in TERMINAL_PHASES
+                    and transition.phase not in TERMINAL_PHASES)
+        if not self.builder.add_transition(transition):
+            return
+        if new_jump:
+            self._report_sent = False
+        self.get_logger().info(
+            f"phase {transition.previous.value} -> {transition.phase.value} "
+            f"({transition.reason}) at q2={transition.q2:.4f} rad")
+        if transition.phase in TERMINAL_PHASES and not self._report_sent:
+            if self.builder.sample_count == 0:
+                self.get_logger().info("jump finished before any motor state arrived: "
+                                       "no report")
+                self._report_sent = True
+                return
+            self.publish_report()
+
+    # -- outputs ------------------------------------------------------------------------------
+    def publish_report(self, record_directly: bool = False) -> JumpReport:
+        report = self.builder.build()
+        msg = report.to_msg()
+        self._report_pub.publish(msg)
+        if record_directly and self.recorder is not None:
+            # At shutdown the recorder's own subscription may never see it: write it ourselves.
+            self.recorder.record(topics.JUMP_REPORT, serialize_for_bag(msg))
+        self._report_sent = True
+        self.last_report = report
+        text = ", ".join(f"{k}={v:.4g}" for k, v in report.numeric_items())
+        level = self.get_logger().info if report.complete else self.get_logger().warning
+        level(("jump report: " if report.complete else f"partial jump report ({report.missing}): ")
+              + text)
+        return report
+
+    def _publish_diagnostics(self) -> None:
+        values = [
+            KeyValue(key="samples", value=str(self.builder.samples_total)),
+            KeyValue(key="rejected_samples", value=str(self.bad_samples)),
+            KeyValue(key="commands", value=str(self.commands)),
+            KeyValue(key="phase", value=self.builder.phase.value if self.builder.phase else ""),
+        ]
+        level = DiagnosticStatus.OK
+        message = "monitoring"
+        if self.recorder is not None:
+            w = self.recorder.writer
+            values += [
+                KeyValue(key="bag_dir", value=str(self.recorder.bag_dir)),
+                KeyValue(key="bag_received", value=str(self.recorder.received)),
+                KeyValue(key="bag_written", value=str(w.written)),
+                KeyValue(key="bag_queued", value=str(w.queued)),
+                KeyValue(key="bag_dropped", value=str(w.dropped)),
+            ]
+            if w.dropped or w.error is not None:
+                level = DiagnosticStatus.ERROR if w.error else DiagnosticStatus.WARN
+                message = f"bag writer: {w.error!r}" if w.error else \
+                    f"bag dropped {w.dropped} messages"
+                self._warn(message)
+        status = DiagnosticStatus(level=level, name=DIAG_NAME, message=message,
+                                  hardware_id=NODE_NAME, values=values)
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = time_from_ns(time.time_ns())
+        self._diag_pub.publish(array)
+
+    def _warn(self, text: str) -> None:
+        now = time.monotonic()
+        if now - self._last_warn >= 1.0:  # at most once a second at 1 kHz
+            self._last_warn = now
+            self.get_logger().warning(text)
+
+    # -- shutdown -----------------------------------------------------------------------------
+    def close(self) -> None:
+        if not self._report_sent and self.builder.sample_count > 0:
+            self.publish_report(record_directly=True)
+        if self.recorder is not None:
+            summary = self.recorder.close()
+            counts = ", ".join(f"{n}={c}" for n, c in summary.counts().items())
+            self.get_logger().info(
+                f"bag closed: {summary.bag_dir.resolve()} ({summary.message_count} messages: "
+                f"{counts}; dropped {summary.dropped})")
+
+
+def _override_value(argv: Sequence[str], name: str, default: Any) -> Any:
+    """A parameter as the command line sets it (params files in order, then -p): the
+    executor has to be known before the node exists."""
+    value = default
+    for path in params_files_in(argv):
+        sections = load_params_file(path)
+        for key in ("/**", NODE_NAME, "/" + NODE_NAME):
+            if name in sections.get(key, {}):
+                value = sections[key][name]
+    for i, arg in enumerate(argv[:-1]):
+        if arg in ("-p", "--param"):
+            key, sep, text = argv[i + 1].partition(":=")
+            if sep and key == name:
+                value = text.strip().strip("'\"")
+    return value
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv if argv is None else argv)
+    try:
+        executor = _override_value(args, "executor", _SPECS["executor"].default)
+        _SPECS["executor"].check_value(executor, f"node '{NODE_NAME}'")
+    except ParameterConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_CONFIG_ERROR
+    return run_node(MonitorNode, args, executor=str(executor))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,27 @@
+"""rosbag2 MCAP bags: the writer (mcap_bag) and the raw-subscription recorder (recorder)."""
+
+from .mcap_bag import (
+    BagFormatError,
+    BagSummary,
+    BagTopic,
+    BagWriterError,
+    McapBagWriter,
+    McapScan,
+    message_definition,
+    qos_to_dict,
+    recover_bag,
+    scan_mcap,
+)
+
+__all__ = [
+    "BagFormatError",
+    "BagSummary",
+    "BagTopic",
+    "BagWriterError",
+    "McapBagWriter",
+    "McapScan",
+    "message_definition",
+    "qos_to_dict",
+    "recover_bag",
+    "scan_mcap",
+]

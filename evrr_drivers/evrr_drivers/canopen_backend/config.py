@@ -1,0 +1,119 @@
+"""The canopen backend's configuration: one declarative table (names 'canopen.*', as the driver
+node declares them) and its validated, typed form."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import can
+from evrr_msgs_py.params import ParameterConfigError, ParamSpec
+
+from ..units import DriveConfigError
+
+PREFIX = "canopen."
+PERIOD_KEY = "control_period"  # s; the same key as the sim backend's (SimElmoConfig)
+
+# udp_multicast is left out on purpose: it puts CAN frames on the LAN as IP multicast.
+ALLOWED_INTERFACES = tuple(sorted(set(can.interfaces.VALID_INTERFACES) - {"udp_multicast"}))
+
+CANOPEN_PARAM_SPECS: list[ParamSpec] = [
+    ParamSpec("canopen.interface", "socketcan",
+              "python-can interface of the CAN adapter (socketcan, pcan, kvaser, virtual, ...)",
+              choices=ALLOWED_INTERFACES),
+    ParamSpec("canopen.channel", "can0",
+              "python-can channel (socketcan: can0; pcan: PCAN_USBBUS1; virtual: any name)"),
+    ParamSpec("canopen.bitrate", 1_000_000, "CAN bit rate", "bit/s", min=10_000, max=1_000_000),
+    ParamSpec("canopen.node_id", 1, "CANopen node id of the Elmo drive", min=1, max=127),
+    ParamSpec("canopen.sdo_timeout_s", 0.3,
+              "time the drive has to answer one SDO request during set-up", "s",
+              min=0.005, max=10.0),
+    ParamSpec("canopen.reply_fraction", 0.8,
+              "deadline for the TPDOs of a SYNC, as a fraction of the control period", "",
+              min=0.05, max=0.95),
+    ParamSpec("canopen.max_missed_cycles", 10,
+              "consecutive periods without fresh TPDOs before the drive counts as DISCONNECTED",
+              "periods", min=1, max=10_000),
+    ParamSpec("canopen.heartbeat_ms", 0,
+              "producer heartbeat time written to 0x1017 (0: off)", "ms", min=0, max=60_000),
+    ParamSpec("canopen.mode_timeout_s", 0.5,
+              "time the drive has to show cyclic synchronous torque in 0x6061", "s",
+              min=0.01, max=10.0),
+    ParamSpec("canopen.emulate", False,
+              "host an emulated Elmo slave (simulated drive and plant) on a private in-process "
+              "virtual bus instead of opening a CAN adapter"),
+]
+
+_BY_NAME = {spec.name: spec for spec in CANOPEN_PARAM_SPECS}
+
+
+@dataclass(frozen=True)
+class CanopenConfig:
+    interface: str = "socketcan"
+    channel: str = "can0"
+    bitrate: int = 1_000_000
+    node_id: int = 1
+    sdo_timeout_s: float = 0.3
+    reply_fraction: float = 0.8
+    max_missed_cycles: int = 10
+    heartbeat_ms: int = 0
+    mode_timeout_s: float = 0.5
+    emulate: bool = False
+    period_s: float = 0.001
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            spec = _BY_NAME.get(PREFIX + f.name)
+            if spec is None:
+                continue
+            try:
+                spec.check_value(getattr(self, f.name), "canopen backend")
+            except ParameterConfigError as exc:
+                raise DriveConfigError(spec.name, getattr(self, f.name),
+                                       spec.allowed_text()) from exc
+        if not isinstance(self.period_s, float | int) or isinstance(self.period_s, bool) \
+                or not 1e-4 <= self.period_s <= 0.1:
+            raise DriveConfigError(PERIOD_KEY, self.period_s, "a number in [0.0001, 0.1] s")
+
+    @property
+    def reply_timeout_s(self) -> float:
+        return self.reply_fraction * self.period_s
+
+    @classmethod
+    def from_mapping(cls, config: Mapping[str, Any],
+                     other_keys: Iterable[str] = ()) -> tuple[CanopenConfig, dict[str, Any]]:
+        """Split a driver config into the 'canopen.*' settings (plus 'control_period') and the
+        rest, which must be among other_keys (the emulated device's settings); anything else
+        is a DriveConfigError naming the key (a typo must not pass)."""
+        if not isinstance(config, Mapping):
+            raise DriveConfigError("config", config, "a mapping of canopen drive settings")
+        allowed_rest = set(other_keys)
+        items: dict[str, Any] = {}
+        rest: dict[str, Any] = {}
+        for key, value in config.items():
+            if key == "canopen" and isinstance(value, Mapping):  # a nested section
+                items.update({PREFIX + str(k): v for k, v in value.items()})
+            elif key.startswith(PREFIX) or key == PERIOD_KEY:
+                items[key] = value
+            elif key in allowed_rest:
+                rest[key] = value
+            else:
+                raise DriveConfigError(
+                    key, value,
+                    "a canopen.* parameter (" + ", ".join(_BY_NAME) + ") or " + PERIOD_KEY
+                    + (" or an emulated-drive setting (" + ", ".join(sorted(allowed_rest)) + ")"
+                       if allowed_rest else ""))
+        values: dict[str, Any] = {}
+        for name, value in items.items():
+            if name == PERIOD_KEY:
+                values["period_s"] = value
+                rest[name] = value  # the emulated drive runs at the same period
+            elif name not in _BY_NAME:
+                raise DriveConfigError(name, value, "a declared parameter: " + ", ".join(_BY_NAME))
+            else:
+                values[name.removeprefix(PREFIX)] = value
+        for key in ("sdo_timeout_s", "reply_fraction", "mode_timeout_s", "period_s"):
+            if isinstance(values.get(key), int) and not isinstance(values.get(key), bool):
+                values[key] = float(values[key])
+        return cls(**values), rest

@@ -1,0 +1,172 @@
+"""SimDrive: the Drive interface over an in-process SimulatedElmoDrive (the 'sim' backend).
+
+The wire is the same as the real Elmo's: controlword + target torque in per-mille of rated
+current in, statusword / position counts / velocity counts/s / current per-mille / error code
+out, all through ElmoUnits.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from evrr_msgs_py.drive import DriveRequestKind, DriveState
+from evrr_msgs_py.sim import SimTruth
+
+from ..cia402 import decode_statusword
+from ..drive import Drive, DriveFeedback, DriveSequencing
+from ..units import DriveConfigError, DriveError, PositionUnwrapper
+from .simulated_elmo import SimElmoConfig, SimulatedElmoDrive
+
+MODEL_KEYS = ("platform", "leg", "transmission", "motor", "plant_params")
+_CLOSE_CYCLES = 20  # periods close() may take to bring the drive to SWITCH_ON_DISABLED
+
+
+def sim_config_keys() -> tuple[str, ...]:
+    """Every key SimDrive accepts: SimElmoConfig's plain values plus the model objects."""
+    return SimElmoConfig.keys() + MODEL_KEYS
+
+
+def _model_objects(config: Mapping[str, Any]) -> tuple[Any, Any, Any, Any]:
+    """(leg, transmission, motor, plant_params): from 'platform' (an
+    evrr_control.platform_params.Platform) or the shared default platform, each overridable."""
+    from evrr_control.model.leg import Leg
+    from evrr_control.model.motor import MotorModel
+    from evrr_control.model.params import PlantParams
+
+    platform = config.get("platform")
+    if platform is None:
+        from evrr_control.platform_params import default_platform
+
+        platform = default_platform()
+    try:
+        objs = {name: config.get(name, getattr(platform, name))
+                for name in ("leg", "transmission", "motor", "plant_params")}
+    except AttributeError as exc:
+        raise DriveConfigError("platform", platform,
+                               "an object with leg, transmission, motor, plant_params") from exc
+    expected = {"leg": Leg, "motor": MotorModel, "plant_params": PlantParams}
+    for name, cls in expected.items():
+        if not isinstance(objs[name], cls):
+            raise DriveConfigError(name, objs[name], f"an evrr_control.model {cls.__name__}")
+    tr = objs["transmission"]
+    if not all(hasattr(tr, m) for m in ("ratio", "motor_angle", "joint_angle")):
+        raise DriveConfigError("transmission", tr, "an evrr_control.model Transmission")
+    return objs["leg"], tr, objs["motor"], objs["plant_params"]
+
+
+class SimDrive(Drive):
+    """The sim backend. config: SimElmoConfig keys (plain values) + model objects
+    ('platform' or 'leg'/'transmission'/'motor'/'plant_params'). Validated at construction
+    (DriveConfigError naming the key); open() builds the device with the plant at q2_0."""
+
+    backend_name = "sim"
+
+    def __init__(self, config: Mapping[str, Any]) -> None:
+        if not isinstance(config, Mapping):
+            raise DriveConfigError("config", config, "a mapping of sim drive settings")
+        plain = {k: v for k, v in config.items() if k not in MODEL_KEYS}
+        allowed = sim_config_keys()
+        for key in plain:
+            if key not in allowed:
+                raise DriveConfigError(key, plain[key], "a key among: " + ", ".join(allowed))
+        self._model = _model_objects(config)
+        self._config = SimElmoConfig.from_mapping(plain).resolved(self._model[2])
+        self.units = self._config.units
+        self.device: SimulatedElmoDrive | None = None
+        self._seq = DriveSequencing()
+        self._unwrap = PositionUnwrapper()
+        self._closed = False
+
+    # -- Drive ------------------------------------------------------------------------------
+    def open(self) -> None:
+        if self._closed:
+            raise DriveError("sim drive was closed; make a new one")
+        if self.device is not None:
+            return
+        from evrr_control.model.plant import PlatformPlant
+
+        leg, transmission, motor, plant_params = self._model
+        cfg = self._config
+        plant = PlatformPlant(leg, transmission, motor, plant_params, dt=cfg.control_period,
+                              q2_0=cfg.q2_0)
+        self.device = SimulatedElmoDrive(cfg, plant, motor)
+        self._seq = DriveSequencing()
+        self._seq.observe(self.device.statusword, self.device.state)
+        self._unwrap = PositionUnwrapper()
+
+    def request(self, kind: DriveRequestKind) -> None:
+        self._seq.request(kind)
+
+    def exchange(self, iq_target: float) -> DriveFeedback:
+        dev = self.device
+        if dev is None:
+            raise DriveError("sim drive not open (call open() first)" if not self._closed
+                             else "sim drive closed")
+        seq = self._seq
+        cw = seq.next_controlword()
+        target = self.units.amps_to_permille(seq.gate_target(iq_target))
+        sw, pos, vel, cur, err = dev.step(cw, target)
+        state = decode_statusword(sw)
+        seq.observe(sw, state)
+        u = self.units
+        return DriveFeedback(
+            statusword=sw, state=state, error_code=err, position_counts=pos,
+            velocity_counts_s=vel, current_permille=cur,
+            motor_angle=u.counts_to_rad(self._unwrap.update(pos)),
+            motor_speed=u.counts_s_to_rad_s(vel), iq_actual=u.permille_to_amps(cur),
+            fault_text=dev.fault_text,
+        )
+
+    def safe_stop(self, reason: str) -> None:
+        self._seq.safe_stop(reason)
+
+    def close(self) -> None:
+        if self.device is None:
+            self._closed = True
+            return
+        self._seq.request(DriveRequestKind.DISABLE)
+        for _ in range(_CLOSE_CYCLES):
+            if self._seq.sequencer.goal_reached(self._seq.state):
+                break
+            self.exchange(0.0)
+        self.device = None
+        self._closed = True
+
+    def sim_truth(self, stamp_ns: int | None = None) -> SimTruth | None:
+        """Ground truth after the last exchange; stamp_ns defaults to the simulated time."""
+        dev = self.device
+        if dev is None:
+            return None
+        s = dev.plant.state
+        return SimTruth(
+            stamp_ns=round(dev.time * 1e9) if stamp_ns is None else stamp_ns,
+            q2=s.q2, q2_dot=s.q2_dot, com_height=s.y_com, com_velocity=s.y_com_dot,
+            hip_height=s.hip_height, ground_force=s.ground_force, in_contact=s.in_contact,
+        )
+
+    # -- extras -----------------------------------------------------------------------------
+    @property
+    def state(self) -> DriveState:
+        """The state read in the last period."""
+        return self._seq.state
+
+    @property
+    def stopping(self) -> bool:
+        """True while a safe stop holds the target at zero (cleared by request(ENABLE))."""
+        return self._seq.stopping
+
+    @property
+    def safe_stop_reason(self) -> str:
+        return self._seq.safe_stop_reason
+
+    @property
+    def control_period(self) -> float:
+        return self._config.control_period
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else "open" if self.device else "not open"
+        return f"SimDrive({state}, q2_0={self._config.q2_0}, period={self.control_period})"
+
+
+__all__ = ["MODEL_KEYS", "SimDrive", "sim_config_keys"]

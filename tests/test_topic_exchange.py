@@ -1,0 +1,125 @@
+"""Topic level: two real rclpy processes on their own ROS domain exchange every contract type
+at 1 kHz with no loss; latched topics reach a late subscriber; domains isolate tests.
+
+Programs: tests/support/contract_pub.py and contract_sub.py (numbered samples of
+tests/support/contract_traffic.py, compared one by one on the receiving side).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from evrr_msgs_py import topics
+from tests.support.contract_traffic import sample_value
+from tests.support.ros_processes import DOMAINS, TopicProbe, wait_until
+
+RATE_HZ = 1000
+DURATION_S = 5
+COUNT = RATE_HZ * DURATION_S
+
+
+def _run_pair(node_process, tmp_path: Path, topic_arg: str, qos: str, executor: str,
+              timeout: float = 90.0) -> tuple[dict, dict]:
+    out = tmp_path / "received.json"
+    sub = node_process(
+        [sys.executable, "-m", "tests.support.contract_sub", "--topics", topic_arg,
+         "--count", str(COUNT), "--qos", qos, "--executor", executor, "--out", str(out),
+         "--timeout", str(timeout)], name="contract_sub",
+    )
+    assert sub.wait_for_output("READY", 30), sub.output()
+    pub = node_process(
+        [sys.executable, "-m", "tests.support.contract_pub", "--topics", topic_arg,
+         "--rate", str(RATE_HZ), "--count", str(COUNT), "--qos", qos, "--linger", "0"],
+        name="contract_pub",
+    )
+    sub_code = sub.wait(timeout + 30)
+    pub_code = pub.wait(30)
+    assert pub_code == 0, pub.output()
+    done = json.loads(pub.output().split("DONE ", 1)[1].splitlines()[0])
+    assert sub_code in (0, 1), sub.output()
+    return json.loads(out.read_text()), done
+
+
+def _assert_every_sample_arrived_in_order(received: dict, names: list[str], done: dict) -> None:
+    assert done["sent"] == COUNT and done["acked"]
+    # The publisher kept 1 kHz: 5000 samples took about 5 s (not a burst, not a crawl).
+    assert DURATION_S * 0.98 <= done["elapsed_s"] <= DURATION_S * 1.6, done
+    assert sorted(received) == sorted(names)
+    for name in names:
+        r = received[name]
+        assert r["first_mismatch"] is None, (name, r)
+        assert r["received"] == r["matching"] == COUNT, (name, r)
+        # Spread over the run like the sending was: delivered while it ran, not at the end.
+        assert r["span_s"] >= DURATION_S * 0.9, (name, r)
+
+
+def test_every_contract_type_crosses_at_1khz_without_loss(node_process, tmp_path) -> None:
+    """All 12 contract topics at once, each 1 kHz for 5 s, on reliable keep-all QoS
+    (the contract's own depths are sized for their topic's rate, not for this stress)."""
+    received, done = _run_pair(node_process, tmp_path, "all", "lossless", "events")
+    _assert_every_sample_arrived_in_order(received, [t.name for t in topics.ALL_TOPICS], done)
+
+
+def test_state_streams_on_contract_qos_lose_nothing_at_1khz(node_process, tmp_path) -> None:
+    """The 1 kHz state topics on their contract QoS (reliable, keep last 100), received by
+    the SingleThreadedExecutor that evrr_msgs_py.runtime uses by default."""
+    names = [topics.MOTOR_STATE.name, topics.SIM_TRUTH.name]
+    received, done = _run_pair(node_process, tmp_path, ",".join(names), "contract", "single")
+    _assert_every_sample_arrived_in_order(received, names, done)
+
+
+LATCHED_SAMPLES = 25
+
+
+def test_latched_topics_reach_a_late_subscriber(node_process, ros_session) -> None:
+    """drive_status / jump_phase (transient local, depth 10) and jump_report (depth 1) give a
+    subscriber that joins after the fact the newest samples; a volatile topic gives nothing."""
+    latched = [topics.DRIVE_STATUS, topics.JUMP_PHASE, topics.JUMP_REPORT]
+    volatile = topics.DRIVE_REQUEST
+    names = ",".join(t.name for t in [*latched, volatile])
+    pub = node_process(
+        [sys.executable, "-m", "tests.support.contract_pub", "--topics", names, "--qos",
+         "contract", "--count", str(LATCHED_SAMPLES), "--subscribers", "0", "--linger", "60"],
+        name="latched_pub",
+    )
+    assert pub.wait_for_output("DONE", 30), pub.output()
+    node = ros_session.create_node("late_subscriber")
+    probes = {t.name: TopicProbe(node, t) for t in [*latched, volatile]}
+    for spec in latched:
+        depth = spec.qos.depth
+        expected = [sample_value(spec, n) for n in range(LATCHED_SAMPLES - depth, LATCHED_SAMPLES)]
+        probe = probes[spec.name]
+        assert probe.wait_count(depth, 15), (spec.name, probe.values())
+        # Nothing more arrives than the history depth, and it is the newest, in order.
+        assert not probe.wait_count(depth + 1, 0.5)
+        assert probe.values() == expected, spec.name
+    # Negative control: the volatile topic's samples were published before we joined.
+    assert probes[volatile.name].received == []
+    assert pub.running
+    assert pub.stop() == 0, pub.output()
+
+
+def test_a_process_on_another_domain_is_not_seen(node_process, tmp_path) -> None:
+    """Each test's own ROS_DOMAIN_ID really isolates it: a publisher on another domain never
+    matches our subscriber (so parallel tests cannot cross-talk)."""
+    other_domain = DOMAINS.allocate()
+    out = tmp_path / "received.json"
+    sub = node_process(
+        [sys.executable, "-m", "tests.support.contract_sub", "--topics",
+         topics.MOTOR_STATE.name, "--count", "10", "--out", str(out), "--timeout", "30"],
+        name="sub_here",
+    )
+    assert sub.wait_for_output("READY", 30)
+    pub = node_process(
+        [sys.executable, "-m", "tests.support.contract_pub", "--topics", topics.MOTOR_STATE.name,
+         "--count", "10", "--match-timeout", "3", "--linger", "0"],
+        name="pub_elsewhere", domain_id=other_domain,
+    )
+    assert pub.wait(30) == 1
+    assert "no subscriber matched" in pub.output()
+    assert sub.running
+    assert sub.stop() == 1  # ended by SIGINT, incomplete
+    assert wait_until(out.exists, 5)
+    assert json.loads(out.read_text())[topics.MOTOR_STATE.name]["received"] == 0
