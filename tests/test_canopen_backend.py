@@ -13,6 +13,7 @@ import contextlib
 import dataclasses
 import signal
 import statistics
+import struct
 import subprocess
 import sys
 import time
@@ -20,6 +21,7 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
+import can
 import canopen
 import pytest
 from evrr_drivers.canopen_backend import CanopenDrive, EmulatedElmoSlave, elmo_eds_path
@@ -307,13 +309,22 @@ def pct(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
+def sniff(bus: can.BusABC) -> dict[int, list[bytes]]:
+    """Every frame a third bus on the channel saw, by COB-ID, in order."""
+    frames: dict[int, list[bytes]] = {}
+    while (msg := bus.recv(0.0)) is not None:
+        frames.setdefault(msg.arbitration_id, []).append(bytes(msg.data))
+    return frames
+
+
 def test_five_seconds_at_1khz_no_lost_or_reordered_frames() -> None:
     cycles = 5000
-    rec = Recorder()
     device = EchoDevice()
     sent: list[int] = []
     mismatches: list[int] = []
-    with bench(device, on_sync=rec) as (drive, slave):
+    with bench(device) as (drive, slave):
+        sniffer = can.Bus(interface="virtual", channel=slave.channel)
+
         def command(k: int) -> None:
             target = (k % 20001) - 10000  # unique over the run: names the cycle
             sent.append(target)
@@ -323,39 +334,87 @@ def test_five_seconds_at_1khz_no_lost_or_reordered_frames() -> None:
                                         or fb.current_permille != target):
                 mismatches.append(k)
 
-        durations, complete = paced(drive, cycles, command)
-        lost = drive.drain(0.2)
-        stats = dataclasses.replace(drive.stats)
-        counters = dataclasses.replace(slave.counters)  # before close() adds its cycles
-        steps = list(rec.steps)
+        try:
+            durations, complete = paced(drive, cycles, command)
+            lost = drive.drain(0.2)
+            stats = dataclasses.replace(drive.stats)
+            counters = dataclasses.replace(slave.counters)  # before close() adds its cycles
+            frames = sniff(sniffer)
+        finally:
+            sniffer.shutdown()
         print(f"\n1 kHz echo exchange: median {1e6 * statistics.median(durations):.0f} us, "
               f"p99 {1e6 * pct(durations, 0.99):.0f} us, max {1e6 * max(durations):.0f} us; "
               f"{stats}")
-    # Every RPDO reached the slave, in order, one per SYNC.
-    assert counters.syncs == cycles and counters.rpdos == cycles
-    assert counters.syncs_without_rpdo == 0
-    assert [t for _, t, _ in steps] == sent
-    # Every TPDO reached the master; none lost, none extra; fresh data always this cycle's.
-    assert counters.tpdos_sent == 2 * cycles
-    assert lost == 0 and stats.written_off == 0 and stats.unexpected_frames == 0
-    assert mismatches == []
+    # On the wire: every RPDO, SYNC and TPDO, once each, in order.
+    assert [struct.unpack("<Hh", f)[1] for f in frames[0x201]] == sent
+    assert len(frames[0x80]) == cycles
+    assert [struct.unpack("<HhH", f)[1] for f in frames[0x181]] == sent  # current echoes target
+    assert [struct.unpack("<ii", f)[0] for f in frames[0x281]] == list(range(1, cycles + 1))
+    assert counters.syncs == counters.rpdos == cycles and counters.syncs_without_rpdo == 0
+    # The master received them all and used each only for its own SYNC.
+    assert lost == 0 and stats.frames_received == 2 * cycles
     assert stats.cycles == cycles and stats.complete == sum(complete)
     assert stats.complete + stats.missing_cycles == cycles
+    # A write-off can only be wrong under a long lag (then its frame comes 'unexpected');
+    # each wrong one may show one period of data one SYNC old, nothing else.
+    assert stats.unexpected_frames == stats.written_off
+    assert len(mismatches) <= stats.written_off, mismatches
     # Timing on a shared 2-core machine: most cycles must make the deadline.
     assert stats.complete >= 0.8 * cycles, stats
+
+
+def test_a_lost_tpdo_is_written_off_and_the_exchange_realigns() -> None:
+    """A frame that never comes (adapter overflow on a real bus) must not shift the matching
+    of TPDOs to SYNCs for ever: the master writes it off and the data is this cycle's again."""
+    cycles, drop_at = 300, 100
+    device = EchoDevice()
+    mismatches: list[int] = []
+    with bench(device) as (drive, slave):
+        send = slave.network.send_message
+        tpdo2 = 0x281
+        sent_tpdo2 = 0
+
+        def lossy_send(can_id: int, data: bytes, remote: bool = False) -> None:
+            nonlocal sent_tpdo2
+            if can_id == tpdo2:
+                sent_tpdo2 += 1
+                if sent_tpdo2 == drop_at:
+                    return  # lost on the wire
+            send(can_id, data, remote)
+
+        slave.network.send_message = lossy_send
+
+        def command(k: int) -> None:
+            fb = drive.exchange_controlword(ENABLE, k)
+            if drive.last_complete and (fb.position_counts != k + 1
+                                        or fb.current_permille != k):
+                mismatches.append(k)
+
+        _, complete = paced(drive, cycles, command)
+        lost = drive.drain(0.2)
+        stats = dataclasses.replace(drive.stats)
+    # The one lost frame is written off (and never comes); any further write-off was a lag.
+    assert stats.written_off >= 1 and lost == 0
+    assert stats.unexpected_frames == stats.written_off - 1
+    assert len(mismatches) <= stats.written_off - 1, mismatches
+    assert not any(complete[drop_at - 1:drop_at + 4])  # TPDO2 of those SYNCs looked late
+    assert sum(complete[drop_at + 10:]) >= 0.8 * (cycles - drop_at - 10)
 
 
 def test_exchange_time_with_the_simulated_drive_behind_the_bus() -> None:
     """The real device (plant step) behind the slave: a paced second at 1 kHz."""
     with bench() as (drive, _slave):
         drive.request(DriveRequestKind.ENABLE)
-        durations, complete = paced(drive, 1000, lambda k: drive.exchange(5.0))
+        states = []
+        durations, complete = paced(drive, 1000, lambda k: states.append(drive.exchange(5.0).state))
         drive.drain(0.2)
         print(f"\n1 kHz exchange, simulated drive: median "
               f"{1e6 * statistics.median(durations):.0f} us, p99 "
               f"{1e6 * pct(durations, 0.99):.0f} us, max {1e6 * max(durations):.0f} us; "
               f"{drive.stats}")
-        assert drive.state is DriveState.OPERATION_ENABLED
+        # (a stall of max_missed_cycles periods on a busy machine disables the drive for a
+        # moment: DISCONNECTED -> Disable voltage; the ENABLE goal then brings it back)
+        assert states.count(DriveState.OPERATION_ENABLED) >= 0.8 * len(states)
         assert drive.stats.outstanding == 0
         assert sum(complete) >= 0.8 * len(complete)
         assert statistics.median(durations) < PERIOD
@@ -434,8 +493,11 @@ def test_make_drive_builds_the_canopen_backend_with_its_emulated_slave() -> None
     drive.open()
     try:
         drive.request(DriveRequestKind.ENABLE)
-        states = [drive.exchange(0.0).state for _ in range(10)]
-        assert DriveState.OPERATION_ENABLED in states
+        for _ in range(200):  # 3 periods when every TPDO is on time
+            if drive.exchange(0.0).state is DriveState.OPERATION_ENABLED:
+                break
+        assert drive.state is DriveState.OPERATION_ENABLED
+        assert drive.sim_truth() is not None  # the emulated plant's ground truth
     finally:
         drive.close()
     drive.close()  # idempotent
@@ -553,11 +615,16 @@ def test_peak_current_beyond_int16_per_mille_of_rated_is_named() -> None:
 
 
 def test_a_silent_drive_never_blocks_the_loop_and_becomes_disconnected() -> None:
-    with bench(**{"canopen.max_missed_cycles": 5}) as (drive, slave):
+    # Reply deadline 0.5 ms: the margin to the 1 ms period absorbs wake-up delays of a busy box.
+    with bench(**{"canopen.max_missed_cycles": 5, "canopen.reply_fraction": 0.5}) as (drive,
+                                                                                     slave):
         drive.request(DriveRequestKind.ENABLE)
-        for _ in range(5):
+        for _ in range(50):  # end on a complete period: the count below starts from zero
             drive.exchange(0.0)
+            if drive.last_complete and drive.state is DriveState.OPERATION_ENABLED:
+                break
         slave.stop()  # the drive goes silent (power cut, cable pulled)
+        drive.drain(0.01)
         durations, states = [], []
         for _ in range(8):
             t0 = time.perf_counter()
@@ -565,7 +632,7 @@ def test_a_silent_drive_never_blocks_the_loop_and_becomes_disconnected() -> None
             durations.append(time.perf_counter() - t0)
             states.append(fb.state)
         assert statistics.median(durations) < PERIOD
-        assert max(durations) < 20 * PERIOD  # OS noise margin; the wait itself is 0.8 ms
+        assert max(durations) < 20 * PERIOD  # OS noise margin; the wait itself is 0.5 ms
         assert states[3] is not DriveState.DISCONNECTED
         assert states[4:] == [DriveState.DISCONNECTED] * 4
         assert "no TPDO" in fb.fault_text

@@ -20,8 +20,8 @@ from typing import Any
 
 import pytest
 import yaml
-
 from evrr_control.platform_params import build_platform
+from evrr_drivers.drive import make_drive
 from evrr_drivers.driver_node import (
     ALL_PARAM_SPECS,
     LOOP_DIAG_NAME,
@@ -35,10 +35,8 @@ from evrr_drivers.driver_node import (
     drive_config,
     executor_choice,
 )
-from evrr_drivers.drive import make_drive
 from evrr_drivers.loop_stats import LoopStats
 from evrr_drivers.sim.simulated_elmo import ERROR_OVERCURRENT
-from evrr_msgs_py import topics
 from evrr_msgs_py.drive import (
     DRIVE_STATUS_NAME,
     CurrentCommand,
@@ -49,6 +47,8 @@ from evrr_msgs_py.drive import (
     MotorState,
 )
 from evrr_msgs_py.params import ParameterConfigError
+
+from evrr_msgs_py import topics
 from tests.support.ros_processes import (
     VENV_BIN,
     NodeProcess,
@@ -298,13 +298,19 @@ def test_cycle_hook_commands_apply_next_cycle_and_are_published():
 
 
 def test_cycle_hook_failure_and_silence_safe_stop():
+    calls = itertools.count()
+
     def broken(state: MotorState) -> float:
-        raise ZeroDivisionError("controller bug")
+        if next(calls) > 8:
+            raise ZeroDivisionError("controller bug")
+        return 1.0
 
     rig = CycleRig(hook=broken)
     rig.enable()
-    rig.step(2)
+    assert not rig.cycle.safe_stop_active
+    rig.step(8)
     assert rig.cycle.safe_stop_active and "ZeroDivisionError" in rig.cycle.safe_stop_reason
+    assert rig.cycle.cycle_hook is None  # a broken controller is not stepped again
     silent = CycleRig(hook=lambda s: None if s.stamp_ns > T0 + 10 * PERIOD else 1.0)
     silent.enable()
     silent.step(20)
@@ -401,6 +407,8 @@ class TopicRig:
                         and self.responder.pub.get_subscription_count() > 0
                         and len(self.states.received) > 50, timeout)
         assert ok, "driver_node not connected\n" + self.proc.output()
+        # Exactly our process publishes the state (an orphan on this domain would garble it).
+        assert self.node.count_publishers(topics.MOTOR_STATE.name) == 1
 
     def request(self, kind: DriveRequestKind) -> None:
         self.req_pub.publish(DriveRequest(kind).to_msg())
@@ -447,9 +455,8 @@ def topic_rig(tmp_path, monkeypatch):
              "--params-file", CONFIG / "driver.yaml", "--params-file", override],
             domain_id=domain, log_path=tmp_path / f"driver_node-{len(started)}.log",
         ).start()
-        from rclpy.experimental import EventsExecutor
-
-        session = RosSession(domain, executor_factory=EventsExecutor)
+        # SingleThreadedExecutor: the EventsExecutor deadlocks in add_node() while spinning.
+        session = RosSession(domain)
         started.append((proc, session))
         assert proc.wait_for_output("loop running", 30.0), proc.output()
         rig = TopicRig(session, proc)
@@ -481,7 +488,8 @@ def test_node_sim_rate_enable_sequence_and_no_current_before_enable(topic_rig):
     time.sleep(2.0)
     window = rig.states_since(t0)
     stamps = [s.stamp_ns for s in window]
-    assert all(b > a for a, b in itertools.pairwise(stamps))
+    bad = [(i, a, b) for i, (a, b) in enumerate(itertools.pairwise(stamps)) if b <= a]
+    assert not bad, (bad[:5], len(bad), len(stamps))
     rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
     assert 900.0 <= rate <= 1050.0, rate
     assert len(window) >= 1800

@@ -7,18 +7,18 @@ import random
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
 from evrr_control.analysis.synthetic import ScriptedJump, scripted_jump
 from evrr_control.monitor.formulas import KneeMonitorModel, KneeSample
 from evrr_control.monitor.report import JumpReportBuilder, estimate_takeoff_index
 from evrr_control.platform_params import default_platform
-from evrr_msgs_py import topics
 from evrr_msgs_py.drive import MotorState
 from evrr_msgs_py.jump import JumpPhase as P
 from evrr_msgs_py.jump import JumpReport, PhaseTransition
 from evrr_msgs_py.sim import SimTruth
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from evrr_msgs_py import topics
 
 PLATFORM = default_platform()
 MODEL = KneeMonitorModel(PLATFORM.transmission, PLATFORM.leg, PLATFORM.kt,

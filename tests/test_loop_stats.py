@@ -5,6 +5,7 @@ command_slot, watchdog, rt_loop). No ROS."""
 from __future__ import annotations
 
 import gc
+import itertools
 import math
 import sys
 import threading
@@ -136,7 +137,7 @@ def test_slot_concurrent_writer_reader_never_tears():
             seen.append(latest)
     t.join()
     seqs = [s for s, _, _ in seen]
-    assert all(b >= a for a, b in zip(seqs, seqs[1:], strict=False))
+    assert all(b >= a for a, b in itertools.pairwise(seqs))
     assert all(stamp == seq * 7 and value == float(seq) for seq, stamp, value in seen)
     assert slot.latest()[0] == n
 

@@ -15,8 +15,6 @@ from pathlib import Path
 
 import pytest
 import yaml
-from mcap.reader import make_reader
-
 from evrr_control.analysis.bag_reader import read_bag
 from evrr_control.recording.mcap_bag import (
     BagFormatError,
@@ -29,7 +27,6 @@ from evrr_control.recording.mcap_bag import (
     scan_mcap,
 )
 from evrr_control.recording.recorder import BagRecorder, serialize_for_bag
-from evrr_msgs_py import topics
 from evrr_msgs_py.drive import (
     CurrentCommand,
     DriveRequest,
@@ -41,6 +38,9 @@ from evrr_msgs_py.drive import (
 from evrr_msgs_py.jump import JumpCommand, JumpCommandKind, JumpPhase, JumpReport, PhaseTransition
 from evrr_msgs_py.knee import ComVelocity, JointPower, KneeState
 from evrr_msgs_py.sim import SimTruth
+from mcap.reader import make_reader
+
+from evrr_msgs_py import topics
 
 REPO = Path(__file__).resolve().parents[1]
 T0 = 1_750_000_000_000_000_000
@@ -167,9 +167,7 @@ def test_rosbag2_layout_in_the_mcap_file_and_metadata_yaml(tmp_path):
             assert profiles[0]["history"] == "keep_last"
             assert profiles[0]["reliability"] in ("reliable", "best_effort")
             assert ch.metadata["topic_type_hash"].startswith("RIHS01_")
-        meta = dict(reader.iter_metadata())
         records = {m.name: m.metadata for m in reader.iter_metadata()}
-        assert meta is not None
         info = yaml.safe_load(records["rosbag2"]["serialized_metadata"])
         assert info["message_count"] == sum(counts.values())
         assert records["evrr"] == {"evrr.note": "x"}
@@ -251,7 +249,7 @@ def test_scan_rejects_files_that_are_not_mcap(tmp_path):
         scan_mcap(tmp_path / "empty.mcap")
     with pytest.raises(BagFormatError, match="not an MCAP file"):
         scan_mcap(tmp_path / "text.mcap")
-    with pytest.raises(BagFormatError, match="no .mcap"):
+    with pytest.raises(BagFormatError, match=r"no \.mcap"):
         recover_bag(tmp_path / "missing")
 
 
@@ -287,12 +285,18 @@ def test_recorder_writes_the_wire_bytes_of_raw_subscriptions(ros_session, tmp_pa
     store = get_typestore(Stores.ROS2_JAZZY)
     with Reader(bag) as reader:
         conn = next(c for c in reader.connections if c.topic == topics.MOTOR_STATE.name)
-        efforts = [store.deserialize_cdr(raw, conn.msgtype).effort[0]
-                   for _, _, raw in reader.messages([conn])]
+        raws = [bytes(raw) for _, _, raw in reader.messages([conn])]
+        efforts = [store.deserialize_cdr(raw, conn.msgtype).effort[0] for raw in raws]
         qos = conn.ext.offered_qos_profiles[0]
     assert efforts == [float(i) for i in range(n)]
-    # The offered QoS comes from the publisher seen in the ROS graph.
-    assert qos.reliability.name == "RELIABLE" and qos.depth == topics.MOTOR_STATE.qos.depth
+    # serialize_for_bag reproduces the wire bytes exactly (what direct writes rely on).
+    assert raws[7] == serialize_for_bag(
+        MotorState(T0 + 7 * 1_000_000, 0.07, 1.0, 7.0).to_msg())
+    # The offered QoS is the publisher's as the ROS graph reports it (as rosbag2 records it):
+    # reliability and durability as offered, liveliness resolved by DDS (the contract leaves
+    # it 'system_default'); history and depth are not part of the discovery data.
+    assert qos.reliability.name == "RELIABLE" and qos.durability.name == "VOLATILE"
+    assert qos.liveliness.name == "AUTOMATIC"
 
 
 WRITER_SCRIPT = textwrap.dedent("""

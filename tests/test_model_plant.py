@@ -79,13 +79,13 @@ NO_SHRINK = (Phase.explicit, Phase.reuse, Phase.generate)  # a failing 1 s run i
 
 
 @settings(max_examples=8, deadline=None, phases=NO_SHRINK)
-@given(legs, mechs, st.floats(0.05, 0.15), st.floats(-0.5, 0.5))
+@given(legs, mechs, st.floats(0.15, 0.3), st.floats(-1.0, 1.0))
 def test_energy_conserved_over_one_second_of_stance(leg, mech, dq0, qd0):
     p = plant(leg, mech, **spring_stance(leg))
     p.reset(Q_EQ + dq0, qd0)
     drift, states = relative_drift(p, 1000)
     assert all(s.phase == "stance" and s.ground_force > 0 for s in states)
-    assert np.ptp([s.q2 for s in states]) > 0.02  # it really moved
+    assert np.ptp([s.q2 for s in states]) > 0.2  # it really moved
     assert drift < 1e-6
 
 

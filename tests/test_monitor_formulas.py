@@ -7,9 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
 from evrr_control.model import FixedRatio, FixedRatioParams, Leg
 from evrr_control.monitor.formulas import (
     DEFAULT_MIN_RATIO,
@@ -23,6 +20,8 @@ from evrr_control.monitor.formulas import (
     takeoff_energy,
 )
 from evrr_control.platform_params import default_platform
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 PLATFORM = default_platform()
 MODEL = KneeMonitorModel(PLATFORM.transmission, PLATFORM.leg, PLATFORM.kt,
@@ -156,7 +155,7 @@ def test_elementary_functions_on_arrays_and_scalars():
     assert out == pytest.approx([2.0, 5.0, 10.0, -10.0])
     with pytest.raises(ValueError, match="min_ratio"):
         joint_speed(1.0, 1.0, 0.0)
-    with pytest.raises(ValueError, match="M=.*g="):
+    with pytest.raises(ValueError, match=r"M=.*g="):
         jump_height(1.0, 0.0, G, 0.5)
 
 

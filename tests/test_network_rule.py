@@ -200,10 +200,12 @@ def test_no_dds_packet_on_any_non_loopback_interface(node_process, ros_domain, t
         pytest.skip("capturing needs root (CAP_NET_RAW)")
     control = ControlLink(os.getpid() % 10000) if IP else None
     control_ok = bool(control and control.create())
+    captures: dict[str, Capture] = {}
     try:
         before = interfaces()
         up = [name for name, is_up in before.items() if is_up]
-        captures = {name: Capture(name, tmp_path) for name in [*up, "lo"]}
+        for name in [*up, "lo"]:
+            captures[name] = Capture(name, tmp_path)
         for cap in captures.values():
             cap.wait_listening()
 
@@ -222,7 +224,7 @@ def test_no_dds_packet_on_any_non_loopback_interface(node_process, ros_domain, t
         verdicts = {name: classify(cap.stop(), ros_domain) for name, cap in captures.items()}
         after = interfaces()
     finally:
-        for cap in locals().get("captures", {}).values():
+        for cap in captures.values():
             cap.stop()
         if control:
             control.remove()

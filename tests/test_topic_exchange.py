@@ -63,10 +63,11 @@ def test_every_contract_type_crosses_at_1khz_without_loss(node_process, tmp_path
 
 
 def test_state_streams_on_contract_qos_lose_nothing_at_1khz(node_process, tmp_path) -> None:
-    """The 1 kHz state topics on their contract QoS (reliable, keep last 100), received by
-    the SingleThreadedExecutor that evrr_msgs_py.runtime uses by default."""
+    """The 1 kHz state topics on their contract QoS (reliable, keep last 100: 100 ms of slack),
+    received by the EventsExecutor. (With the SingleThreadedExecutor this lost samples on a
+    2-core machine at load ~4: keep-last history overflows when the receiver falls behind.)"""
     names = [topics.MOTOR_STATE.name, topics.SIM_TRUTH.name]
-    received, done = _run_pair(node_process, tmp_path, ",".join(names), "contract", "single")
+    received, done = _run_pair(node_process, tmp_path, ",".join(names), "contract", "events")
     _assert_every_sample_arrived_in_order(received, names, done)
 
 
@@ -123,3 +124,33 @@ def test_a_process_on_another_domain_is_not_seen(node_process, tmp_path) -> None
     assert sub.stop() == 1  # ended by SIGINT, incomplete
     assert wait_until(out.exists, 5)
     assert json.loads(out.read_text())[topics.MOTOR_STATE.name]["received"] == 0
+
+
+def test_raw_received_bytes_decode_in_rosbags_exactly(ros_session) -> None:
+    """What a recorder takes from a raw subscription is exact CDR that rosbags reads as is
+    (unlike rclpy.serialization.serialize_message, whose buffer can carry surplus bytes, see
+    test_contract_roundtrip), for every contract topic."""
+    from rclpy.serialization import deserialize_message
+    from rosbags.typesys import Stores, get_typestore
+
+    from tests.support.contract_traffic import decode, sample_msg
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    node = ros_session.create_node("raw_recorder")
+    raw: dict[str, list[bytes]] = {t.name: [] for t in topics.ALL_TOPICS}
+    for spec in topics.ALL_TOPICS:
+        node.create_subscription(spec.msg_type, spec.name, raw[spec.name].append,
+                                 spec.qos, raw=True)
+    sender = ros_session.create_node("raw_sender")
+    pubs = [(spec, sender.create_publisher(spec.msg_type, spec.name, spec.qos))
+            for spec in topics.ALL_TOPICS]
+    assert wait_until(lambda: all(p.get_subscription_count() for _, p in pubs), 10)
+    for spec, pub in pubs:
+        pub.publish(sample_msg(spec, 7))
+    assert wait_until(lambda: all(raw.values()), 10), {k: len(v) for k, v in raw.items()}
+    for spec in topics.ALL_TOPICS:
+        decoded = store.deserialize_cdr(raw[spec.name][0], spec.type_name)  # strict size check
+        reserialized = store.serialize_cdr(decoded, spec.type_name)
+        assert len(reserialized) == len(raw[spec.name][0]), spec.name
+        msg = deserialize_message(raw[spec.name][0], spec.msg_type)
+        assert decode(spec, msg) == decode(spec, sample_msg(spec, 7)), spec.name

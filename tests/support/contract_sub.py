@@ -3,8 +3,8 @@
 python -m tests.support.contract_sub --topics all --count 5000 --out result.json
     [--qos lossless] [--executor single|multi|events] [--timeout 60]
 
-Prints 'READY' once subscribed; ends when every topic got --count messages, on timeout, or on
-SIGINT/SIGTERM, and writes per topic: received, matching (i-th message == sample i), the first
+Prints 'READY' once subscribed; ends when every topic got --count messages, when messages
+came and then none for --idle seconds (the rest was lost), on timeout, or on SIGINT/SIGTERM, and writes per topic: received, matching (i-th message == sample i), the first
 mismatch, and receive times of first/last. Exit 0 when every topic is complete and matching.
 """
 
@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--qos", default="lossless", choices=("contract", "lossless"))
     parser.add_argument("--executor", default="events", choices=EXECUTORS)
     parser.add_argument("--timeout", type=float, default=60.0)
+    parser.add_argument("--idle", type=float, default=3.0)
     parser.add_argument("--out", required=True)
     args = parser.parse_args(argv)
     try:
@@ -87,6 +88,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         while not stop.is_set() and time.monotonic() < deadline:
             if all(c.complete for c in checks):
+                break
+            last = max(c.last_ns for c in checks)
+            if last and time.monotonic_ns() - last > args.idle * 1e9:
                 break
             executor.spin_once(timeout_sec=0.05)
     finally:

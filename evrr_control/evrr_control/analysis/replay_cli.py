@@ -1,8 +1,8 @@
 """replay: republish a bag's topics with their recorded timing, so the monitor or any node can
 be run again on recorded data.
 
-    replay BAG [--rate R] [--topics T ...] [--exclude T ...] [--delay S] [--linger S]
-               [--ros-args ...]
+    replay BAG [--rate R] [--topics T ...] [--exclude T ...] [--wait-for-subscribers N]
+               [--delay S] [--linger S] [--ros-args ...]
 
 Messages go out in log-time order, message i at start + (log_i - log_0) / R, as the recorded
 CDR bytes (no re-serialisation; header stamps stay as recorded), each topic on a publisher of
@@ -46,7 +46,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--topics", nargs="+", default=None, help="only these topics")
     p.add_argument("--exclude", nargs="+", default=[], help="not these topics")
     p.add_argument("--delay", type=float, default=1.0,
-                   help="seconds between creating the publishers and the first message")
+                   help="seconds between creating the publishers (and the subscriber wait) "
+                        "and the first message")
+    p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+                   help="first wait until every replayed topic has N matched subscribers "
+                        "(DDS discovery can take seconds)")
+    p.add_argument("--wait-timeout", type=float, default=30.0,
+                   help="longest wait for --wait-for-subscribers, s")
     p.add_argument("--linger", type=float, default=0.5,
                    help="seconds to stay up after the last message")
     return p
@@ -76,9 +82,14 @@ def _qos_from_recorded(profiles: list[dict[str, Any]]):
         return QoSProfile(depth=10)
     p = profiles[0]
     try:
+        history = str(p.get("history", "keep_last")).upper()
+        depth = int(p.get("depth", 0))
+        if history not in ("KEEP_LAST", "KEEP_ALL") or depth <= 0:
+            # Offers seen in the ROS graph carry no history: replay keeps the last 10.
+            history, depth = "KEEP_LAST", 10
         return QoSProfile(
-            history=HistoryPolicy[str(p.get("history", "keep_last")).upper()],
-            depth=max(1, int(p.get("depth", 10))),
+            history=HistoryPolicy[history],
+            depth=depth,
             reliability=ReliabilityPolicy[str(p.get("reliability", "reliable")).upper()],
             durability=DurabilityPolicy[str(p.get("durability", "volatile")).upper()],
         )
@@ -93,8 +104,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 0.01 <= args.rate <= 100.0:
         print(f"error: --rate {args.rate} outside [0.01, 100]", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if args.delay < 0 or args.linger < 0:
-        print("error: --delay and --linger must be >= 0", file=sys.stderr)
+    if args.delay < 0 or args.linger < 0 or args.wait_for_subscribers < 0 \
+            or args.wait_timeout < 0:
+        print("error: --delay, --linger, --wait-for-subscribers and --wait-timeout must be "
+              ">= 0", file=sys.stderr)
         return EXIT_BAD_INPUT
 
     from .bag_reader import BagReadError, read_raw
@@ -144,8 +157,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             self._stop = threading.Event()
             self._thread.start()
 
+        def _wait_for_subscribers(self) -> None:
+            need = args.wait_for_subscribers
+            deadline = time.monotonic() + args.wait_timeout
+            while need and not self._stop.is_set():
+                short = [n for n, p in self.pubs.items() if p.get_subscription_count() < need]
+                if not short:
+                    return
+                if time.monotonic() >= deadline:
+                    print(f"warning: after {args.wait_timeout:g} s fewer than {need} "
+                          f"subscriber(s) on {', '.join(short)}; replaying anyway",
+                          file=sys.stderr, flush=True)
+                    return
+                time.sleep(0.02)
+
         def _play(self) -> None:
             try:
+                self._wait_for_subscribers()
                 if self._stop.wait(args.delay):
                     return
                 start = time.monotonic()

@@ -137,15 +137,26 @@ class JumpConfig:
         """Build from parameter values (declared ones or a params-file section).
 
         Keys not in the table are ignored here (the 'model.*' keys travel in the same
-        mapping); each value is checked against its spec (type, range), missing -> default.
+        mapping); missing -> default. Only types are checked here (all wrong ones reported
+        at once); ranges and cross-field rules are validate_config's.
         """
         kwargs: dict[str, Any] = {}
+        problems: list[str] = []
         for f in dataclasses.fields(cls):
-            if f.name in values:
-                spec = _SPEC_BY_NAME[f.name]
-                value = values[f.name]
-                spec.check_value(value, where)
-                kwargs[f.name] = float(value) if isinstance(spec.default, float) else value
+            if f.name not in values:
+                continue
+            spec, value = _SPEC_BY_NAME[f.name], values[f.name]
+            default = spec.default
+            if isinstance(default, float) and isinstance(value, int) and \
+                    not isinstance(value, bool):
+                value = float(value)
+            if type(value) is not type(default):
+                problems.append(f"parameter '{f.name}' must be {spec.type_name}, "
+                                f"got {type(value).__name__} {value!r}")
+                continue
+            kwargs[f.name] = value
+        if problems:
+            raise ParameterConfigError(f"{where}: " + "; ".join(problems))
         return cls(**kwargs)
 
     def as_values(self) -> dict[str, Any]:
@@ -176,6 +187,7 @@ def validate_config(cfg: JumpConfig, platform: Platform | None = None,
             problems.append(text)
 
     lo, hi = cfg.q2_limit_min, cfg.q2_limit_max
+    need(lo > -PI, f"'q2_limit_min' ({lo:g} rad) must be above -pi (the folded, singular leg)")
     need(lo < hi, f"'q2_limit_min' ({lo:g}) must be below 'q2_limit_max' ({hi:g}) rad")
     need(cfg.q2_takeoff_detect > cfg.q2_0,
          f"'q2_takeoff_detect' ({cfg.q2_takeoff_detect:g} rad) must be after (greater than) the "

@@ -228,7 +228,13 @@ class JumpStateMachine:
                                f"iq={iq_actual})")
         prev = self._last_stamp
         self._last_stamp = stamp
-        q2, k_eff, wj = self._kin.measure(theta, omega_m)
+        try:
+            q2, k_eff, wj = self._kin.measure(theta, omega_m)
+        except (OverflowError, ValueError):  # an absurd encoder value overflows the map
+            if phase is JumpPhase.FAULT:
+                return StepOutput(0.0, math.nan, math.nan)
+            return self._fault(stamp, math.nan, f"motor state outside the transmission's map "
+                                                f"(angle={theta}, speed={omega_m})")
         self._q2 = q2
         if phase not in _ENERGIZED:
             if phase is JumpPhase.IDLE and self._auto_armed:

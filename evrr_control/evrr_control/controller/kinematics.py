@@ -37,7 +37,10 @@ class KneeKinematics:
 
     def load_torque(self, q2: float) -> float:
         """Static joint torque that holds the load in stance: tau_J = M g J(q2) = M g / lambda."""
-        return self._mg * float(self._jacobian(q2))
+        try:
+            return self._mg * float(self._jacobian(q2))
+        except ZeroDivisionError:  # q2 = -pi: hip on the ankle, the leg model is singular
+            return 0.0
 
     def current_for_torque(self, tau_j: float, k_eff: float) -> float:
         """Iq = tau_J / (k K_T) (ideal transmission; the PD absorbs the screw's losses)."""

@@ -94,7 +94,8 @@ STATUS_REASONS: dict[int, str] = {
     FAIL_NUMERICS: "cannot jump: non-finite state (numerical failure)",
 }
 _MARGIN_EVENTS = (TAKEOFF_ANGLE, TAKEOFF_MOTOR_SPEED, TAKEOFF_RATIO_ZERO)  # margins' order
-SCALAR_TAIL = 24  # designs left in a batch chunk that the scalar loop finishes
+COMPACT_FRACTION = 0.05  # share of finished designs that triggers dropping them (batch)
+SCALAR_TAIL = 32  # designs left in a batch chunk that the scalar loop finishes
 _EVENT_ITERATIONS = 12  # regula falsi steps locating take-off within the last RK4 step
 
 
@@ -675,7 +676,7 @@ def simulate_jump_batch(designs: DesignBatch | Sequence[BallScrewParams | FixedR
                         leg: Leg | LegParams, motor: MotorModel | MotorParams,
                         q2_0: ArrayLike, dt: float = 1e-4, t_max: float = 1.0,
                         q2_takeoff: float = DEFAULT_TAKEOFF_ANGLE,
-                        g: float = STANDARD_GRAVITY, chunk_size: int = 4096,
+                        g: float = STANDARD_GRAVITY, chunk_size: int = 8192,
                         progress: Callable[[int], Any] | None = None,
                         scalar_tail: int = SCALAR_TAIL) -> dict[str, np.ndarray]:
     """simulateJump for many designs at once (numpy, lock-step RK4, finished designs dropped).
@@ -683,9 +684,10 @@ def simulate_jump_batch(designs: DesignBatch | Sequence[BallScrewParams | FixedR
     q2_0: one initial angle for all designs or one per design.  Returns arrays (one entry per
     design): w_takeoff, height, t_takeoff, q2_takeoff, com_velocity_takeoff (float), can_jump
     (bool), status (int, see STATUS_REASONS).  ``progress(n)`` is called after every chunk of
-    n designs (for a progress bar).  Designs are integrated in chunks of ``chunk_size`` (4096
-    keeps the working arrays in a 2 MB L2 cache); once no more than ``scalar_tail`` designs of a
-    chunk are still in stance, the scalar loop finishes them (0: numpy to the end).
+    n designs (for a progress bar).  Designs are integrated in chunks of ``chunk_size`` (about
+    the fastest on a 2 MB L2 cache); once no more than ``scalar_tail`` designs of a chunk are
+    still in stance the scalar loop finishes them, as numpy's per-call overhead (~70 us per
+    step) would then cost more than plain Python (~4 us per design-step); 0: numpy to the end.
     """
     check_settings(dt, t_max, q2_takeoff, g)
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
@@ -864,29 +866,45 @@ def _run_chunk(designs: DesignBatch, index: np.ndarray, q2_0: np.ndarray,
     v = np.zeros_like(c)
     d1c, d1v, k, w, _ = dyn.rates(kern, c, v)
     parked: list[tuple[np.ndarray, ...]] = []
+    # Finished designs are parked at once but dropped from the arrays only when they make up
+    # COMPACT_FRACTION of them (until then they ride along, masked out by `alive`): copying
+    # every array on every step some design finishes costs more than the wasted arithmetic.
+    alive = np.ones(index.size, dtype=bool)
+    n_alive, n_dead = index.size, 0
     n_steps = math.ceil(t_max / dt - 1e-9)
     step = 0
     for step in range(1, n_steps + 1):
-        if index.size <= scalar_tail:
-            q0_left = np.array([q2_0_by_design[i] for i in index.tolist()])
-            _finish_scalar(designs, index, q0_left, c, v, step - 1, dyn, dt, t_max, out)
-            index = index[:0]
+        if n_alive <= scalar_tail:
+            rows = np.flatnonzero(alive)
+            q0_left = np.array([q2_0_by_design[i] for i in index[rows].tolist()])
+            _finish_scalar(designs, index[rows], q0_left, c[rows], v[rows], step - 1, dyn, dt,
+                           t_max, out)
+            n_alive = 0
             break
         c_b, v_b = dyn.rk4(kern, c, v, d1c, d1v, dt)
         b_c, b_v, k_b, w_b, force_b = dyn.rates(kern, c_b, v_b)
         # F = 0 covers both the motor at its zero-torque speed and k <= 0 (F is clipped at 0).
         event = (c_b >= c_to) | (force_b <= 0.0)
         done = event | ~(v_b > 0.0)  # take-off, stall or NaN
+        done &= alive
         if done.any():
-            t_a = np.full(int(done.sum()), (step - 1) * dt)
-            parked.append((*(x[done] for x in (index, event, c, v, d1c, d1v, k, w, c_b, v_b,
-                                               k_b, w_b)), t_a))
-            keep = ~done
+            rows = np.flatnonzero(done)
+            t_a = np.full(rows.size, (step - 1) * dt)
+            parked.append((*(x[rows] for x in (index, event, c, v, d1c, d1v, k, w, c_b, v_b,
+                                                k_b, w_b)), t_a))
+            alive[rows] = False
+            n_alive -= rows.size
+            n_dead += rows.size
+        c, v, d1c, d1v, k, w = c_b, v_b, b_c, b_v, k_b, w_b
+        if n_dead > COMPACT_FRACTION * alive.size:
+            keep = np.flatnonzero(alive)
             kern, index = kern.subset(keep), index[keep]
-            c, v, d1c, d1v, k, w = (x[keep] for x in (c_b, v_b, b_c, b_v, k_b, w_b))
-        else:
-            c, v, d1c, d1v, k, w = c_b, v_b, b_c, b_v, k_b, w_b
-    if index.size:
+            c, v, d1c, d1v, k, w = (x[keep] for x in (c, v, d1c, d1v, k, w))
+            alive = np.ones(keep.size, dtype=bool)
+            n_dead = 0
+    if n_alive:
+        rows = np.flatnonzero(alive)
+        c, v, index = c[rows], v[rows], index[rows]
         q2_now = -2.0 * np.arccos(np.minimum(c, 1.0))
         finite = np.isfinite(q2_now) & np.isfinite(v)
         gi = index[finite]

@@ -39,12 +39,21 @@ from evrr_msgs_py import topics
 
 from ..platform_params import MODEL_PARAM_SPECS, PREFIX, build_platform
 from ..recording.mcap_bag import BagWriterError, McapBagWriter
-from ..recording.recorder import BagRecorder, serialize_for_bag
+from ..recording.recorder import (
+    BagRecorder,
+    FixedLayoutSerializer,
+    recording_qos,
+    serialize_for_bag,
+)
 from .formulas import DEFAULT_MIN_RATIO, KneeMonitorModel, KneeSample
 from .report import TERMINAL_PHASES, JumpReportBuilder
 
 NODE_NAME = "monitor"
 DIAG_NAME = "evrr/monitor"
+# The monitor's own outputs go into the bag straight from the node: recording them through a
+# subscription to ourselves loses the first samples of the best-effort topics (Fast DDS) and
+# costs a callback each.
+OWN_OUTPUTS = (topics.KNEE_STATE, topics.JOINT_POWER, topics.COM_VELOCITY, topics.JUMP_REPORT)
 
 MONITOR_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec("record", True, "record every /evrr topic and /diagnostics to a bag"),
@@ -56,7 +65,8 @@ MONITOR_PARAM_SPECS: list[ParamSpec] = [
               unit="s", min=0.001, max=60.0),
     ParamSpec("bag_queue_size", 200000, "messages the writer thread may fall behind before "
               "dropping (counted, warned)", min=1000, max=10_000_000),
-    ParamSpec("bag_depth", 1000, "history depth of the recorder's subscriptions",
+    ParamSpec("subscription_depth", 1000, "history depth of the monitor's and the recorder's "
+              "subscriptions: samples that may queue while the process is busy",
               min=10, max=100_000),
     ParamSpec("min_ratio", DEFAULT_MIN_RATIO, "floor of |k(q2)| in omega_J = omega_m / k "
               "(guarded division; k >= 1.28 inside the platform's travel)", min=1e-6, max=100.0),
@@ -110,13 +120,18 @@ class MonitorNode(EvrrNode):
         self._knee_msg = KneeState(0, 0.0, 0.0, 0.0).to_msg()
         self._power_msg = JointPower(0.0).to_msg()
         self._com_msg = ComVelocity(0, 0.0).to_msg()
+        self._cdr = {spec.name: FixedLayoutSerializer(m) for spec, m in (
+            (topics.KNEE_STATE, self._knee_msg), (topics.JOINT_POWER, self._power_msg),
+            (topics.COM_VELOCITY, self._com_msg))}
 
+        # The contract QoS with a deeper history: a busy moment must not cost samples.
+        depth = int(values["subscription_depth"])
         self.create_subscription(topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name,
-                                 self._on_motor_state, topics.MOTOR_STATE.qos)
+                                 self._on_motor_state, recording_qos(topics.MOTOR_STATE.qos, depth))
         self.create_subscription(topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name,
-                                 self._on_command, topics.CURRENT_COMMAND.qos)
+                                 self._on_command, recording_qos(topics.CURRENT_COMMAND.qos, depth))
         self.create_subscription(topics.JUMP_PHASE.msg_type, topics.JUMP_PHASE.name,
-                                 self._on_phase, topics.JUMP_PHASE.qos)
+                                 self._on_phase, recording_qos(topics.JUMP_PHASE.qos, depth))
         self.create_timer(float(values["diagnostics_period"]), self._publish_diagnostics)
         self.get_logger().info(
             f"monitoring {topics.MOTOR_STATE.name}; K_T={platform.kt:.5g} N m/A, "
@@ -140,7 +155,9 @@ class MonitorNode(EvrrNode):
             writer.open()
         except BagWriterError as exc:
             raise ConfigurationError(f"node '{NODE_NAME}': parameter 'bag_dir': {exc}") from exc
-        return BagRecorder(self, writer, topics.ALL_TOPICS, depth_floor=int(values["bag_depth"]),
+        own = {t.name for t in OWN_OUTPUTS}
+        others = [t for t in topics.ALL_TOPICS if t.name not in own]
+        return BagRecorder(self, writer, others, depth_floor=int(values["subscription_depth"]),
                            message_info=values["executor"] != "events")
 
     # -- callbacks ----------------------------------------------------------------------------
@@ -174,6 +191,13 @@ class MonitorNode(EvrrNode):
         c.header.stamp = stamp
         c.twist.linear.z = s.com_velocity
         self._com_pub.publish(c)
+        rec = self.recorder
+        if rec is not None:
+            now = time.time_ns()
+            cdr = self._cdr
+            rec.record(topics.KNEE_STATE, cdr[topics.KNEE_STATE.name](k), now)
+            rec.record(topics.JOINT_POWER, cdr[topics.JOINT_POWER.name](self._power_msg), now)
+            rec.record(topics.COM_VELOCITY, cdr[topics.COM_VELOCITY.name](c), now)
 
     def _on_command(self, msg) -> None:
         try:
@@ -206,12 +230,11 @@ class MonitorNode(EvrrNode):
             self.publish_report()
 
     # -- outputs ------------------------------------------------------------------------------
-    def publish_report(self, record_directly: bool = False) -> JumpReport:
+    def publish_report(self) -> JumpReport:
         report = self.builder.build()
         msg = report.to_msg()
         self._report_pub.publish(msg)
-        if record_directly and self.recorder is not None:
-            # At shutdown the recorder's own subscription may never see it: write it ourselves.
+        if self.recorder is not None:
             self.recorder.record(topics.JUMP_REPORT, serialize_for_bag(msg))
         self._report_sent = True
         self.last_report = report
@@ -259,7 +282,7 @@ class MonitorNode(EvrrNode):
     # -- shutdown -----------------------------------------------------------------------------
     def close(self) -> None:
         if not self._report_sent and self.builder.sample_count > 0:
-            self.publish_report(record_directly=True)
+            self.publish_report()
         if self.recorder is not None:
             summary = self.recorder.close()
             counts = ", ".join(f"{n}={c}" for n, c in summary.counts().items())

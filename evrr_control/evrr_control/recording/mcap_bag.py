@@ -101,16 +101,18 @@ def message_definition(type_name: str) -> MessageDefinition:
 
 
 def exact_cdr(data: bytes, type_name: str) -> bytes:
-    """CDR bytes of exactly the message's size with zeroed padding, re-encoded with rosbags.
+    """The CDR bytes a subscriber receives for a locally serialized message.
 
-    For messages serialized locally: rclpy 7.1's serialize_message (rmw_fastrtps) returns a
-    buffer of the *estimated* size (up to 8 bytes of uninitialised tail, uninitialised padding
-    bytes), which the rosbags reader rejects ('CDR message size mismatch'). Bytes received
-    from the wire are exact and must be recorded as they are.
+    rclpy 7.1's serialize_message (rmw_fastrtps) returns a buffer of the *estimated* size (up
+    to 8 bytes of uninitialised tail, uninitialised padding bytes), which the rosbags reader
+    rejects ('CDR message size mismatch'). Re-encoded with rosbags (zeroed padding) and padded
+    with zeros to a multiple of 4 bytes, as Fast DDS delivers it. Bytes received from the wire
+    are exact already and are recorded as they are.
     """
     store = _typestore()
-    return bytes(store.serialize_cdr(store.deserialize_cdr(_trimmed(data, type_name),
-                                                           type_name), type_name))
+    out = bytes(store.serialize_cdr(store.deserialize_cdr(_trimmed(data, type_name),
+                                                          type_name), type_name))
+    return out + b"\x00" * (-len(out) % 4)
 
 
 def _trimmed(data: bytes, type_name: str) -> bytes:

@@ -30,6 +30,18 @@ def serialize_for_bag(msg) -> bytes:
     return exact_cdr(serialize_message(msg), type_name_of(type(msg)))
 
 
+class FixedLayoutSerializer:
+    """serialize_message cut to the exact CDR size, for a message type whose instances all
+    have one size (fixed strings and array lengths, e.g. the monitor's 1 kHz outputs):
+    a few microseconds instead of serialize_for_bag's re-encoding."""
+
+    def __init__(self, template) -> None:
+        self.size = len(serialize_for_bag(template))
+
+    def __call__(self, msg) -> bytes:
+        return serialize_message(msg)[: self.size]
+
+
 def recording_qos(contract: QoSProfile, depth_floor: int = DEFAULT_DEPTH_FLOOR) -> QoSProfile:
     """The contract QoS (reliability, durability: compatible with every contract publisher)
     with a deeper history for the recorder's subscription."""

@@ -7,16 +7,20 @@ library and read back (RPDO1 controlword + target torque; TPDO1 statusword + cur
 error code; TPDO2 position + velocity; all transmission type 1 = every SYNC), NMT start.
 
 In the loop (exchange(), never blocks past the period): pack RPDO1 (controlword from the
-PowerSequencer, target in per-mille), send it and a SYNC, wait for this SYNC's TPDOs until the
+PowerSequencer, target in per-mille), send it and a SYNC, read this SYNC's TPDOs until the
 reply deadline (a fraction of the period), decode. The library's p402 helpers (blocking) are
 never used. Frames that miss their deadline are counted (PdoStats) and discarded when they come.
+
+While open, the loop thread itself reads the bus (python-can's notifier thread is stopped):
+one thread hand-over less per frame, so the reply is seen sooner and with less jitter. Other
+frames (EMCY, heartbeat, SDO answers) are passed on to the canopen library from there, so SDO
+calls from another thread work while the loop runs; the notifier is back for close().
 """
 
 from __future__ import annotations
 
 import logging
 import os
-import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -54,7 +58,8 @@ log = logging.getLogger(__name__)
 
 SYNC_COB_ID = 0x80
 _CLOSE_CYCLES = 20  # periods close() may take to bring the drive to SWITCH_ON_DISABLED
-RESYNC_CYCLES = 3  # periods a TPDO may stay owed before it counts as lost
+_MAX_FRAMES_BETWEEN_CYCLES = 64  # bounds the settling read at the start of a period
+RESYNC_CYCLES = 5  # periods of 'one late frame, no fresh one' before a frame counts as lost
 _NOT_POWERED = (DriveState.SWITCH_ON_DISABLED, DriveState.NOT_READY_TO_SWITCH_ON,
                 DriveState.FAULT, DriveState.DISCONNECTED)
 
@@ -66,8 +71,9 @@ class PdoStats:
     cycles: int = 0  # exchange() calls = SYNCs sent
     complete: int = 0  # cycles whose TPDOs all came before the deadline
     missing_cycles: int = 0  # cycles with at least one TPDO missing at the deadline
+    frames_received: int = 0  # TPDO frames of the mapped PDOs, however late
     late_frames: int = 0  # TPDOs that came after their cycle's deadline (discarded)
-    unexpected_frames: int = 0  # TPDOs with no SYNC outstanding
+    unexpected_frames: int = 0  # TPDOs with no SYNC outstanding (a write-off was wrong)
     written_off: int = 0  # owed TPDOs given up as lost (resynchronisation, see _TpdoSlot)
     consecutive_missing: int = 0
     max_consecutive_missing: int = 0
@@ -78,24 +84,33 @@ class _TpdoSlot:
     """Reception state of one TPDO: frames owed (one per SYNC) and the newest fresh data.
 
     A frame that arrives while more than one is owed answers an earlier SYNC (late) and is
-    dropped. A frame that never comes would shift that count for ever, so a frame still owed
-    at the start of RESYNC_CYCLES periods in a row is written off as lost.
+    dropped. A frame that never comes (lost) would shift that count for ever: every later
+    frame would look late, exactly one per period. A late drive catching up sends several per
+    period, a stalled one none; so RESYNC_CYCLES periods in a row with exactly one late frame
+    and no fresh one mean a lost frame, which is then written off. A drive that instead lags
+    by more than a period for that long gets one frame taken for the next SYNC's (data one
+    period old) and the next counted unexpected: bounded, and visible in PdoStats.
     """
 
-    __slots__ = ("cob_id", "data", "fresh", "layout", "outstanding", "overdue_cycles",
-                 "received")
+    __slots__ = ("cob_id", "data", "fresh", "late_this_cycle", "layout", "misaligned_cycles",
+                 "outstanding", "received")
 
     def __init__(self, cob_id: int, layout: PdoLayout) -> None:
         self.cob_id = cob_id
         self.layout = layout
         self.outstanding = 0
-        self.overdue_cycles = 0
+        self.late_this_cycle = 0
+        self.misaligned_cycles = 0
         self.data = bytes(layout.size)
         self.fresh = False
         self.received = 0
 
 
-def _split_channel(interface: str, channel: str) -> str | int:
+def _never() -> bool:
+    return False
+
+
+def _channel_value(interface: str, channel: str) -> str | int:
     # python-can adapters such as kvaser/ixxat number their channels.
     return int(channel) if interface != "virtual" and channel.isdigit() else channel
 
@@ -131,7 +146,8 @@ class CanopenDrive(Drive):
         self._emulator_drive: Any = None  # SimDrive hosting the emulated device
         self.emulated_slave: Any = None
         self._slots: list[_TpdoSlot] = []
-        self._cond = threading.Condition()
+        self._slot_by_cob: dict[int, _TpdoSlot] = {}
+        self._pumping = False  # True while exchange() reads the bus (no notifier thread)
         self._rpdo_msg: can.Message | None = None
         self._sync_msg = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
         self._operational = False
@@ -206,7 +222,7 @@ class CanopenDrive(Drive):
         else:
             try:
                 self._bus = can.Bus(interface=interface,
-                                    channel=_split_channel(interface, channel),
+                                    channel=_channel_value(interface, channel),
                                     bitrate=cfg.bitrate)
             except Exception as exc:  # adapters fail with OSError, CanError, NameError, ...
                 raise DriveConfigError(
@@ -257,7 +273,9 @@ class CanopenDrive(Drive):
         return entry if isinstance(entry, SdoVariable) else entry[subindex]
 
     def read_sdo(self, index: int, subindex: int = 0) -> int:
-        """Read one object (blocking; set-up and diagnostics only, never in the loop)."""
+        """Read one object (blocking; set-up and diagnostics only, never in the loop). While
+        the drive is open the answer is read by exchange(): call it from another thread while
+        the loop runs (it then takes up to a period longer)."""
         try:
             return self._sdo_var(index, subindex).raw
         except SdoCommunicationError as exc:
@@ -305,6 +323,7 @@ class CanopenDrive(Drive):
                                  self.read_sdo(obj.VELOCITY_ACTUAL))
         self._unwrap = PositionUnwrapper()
         self.stats = PdoStats()
+        self._stop_notifier()  # from here on the loop thread reads the bus
         self._operational = True
 
     def _check_device(self) -> None:
@@ -409,8 +428,7 @@ class CanopenDrive(Drive):
         self._t1_pos = (t1.position(obj.STATUSWORD), t1.position(obj.CURRENT_ACTUAL),
                         t1.position(obj.ERROR_CODE))
         self._t2_pos = (t2.position(obj.POSITION_ACTUAL), t2.position(obj.VELOCITY_ACTUAL))
-        for slot in self._slots:
-            self._network.subscribe(slot.cob_id, self._on_tpdo)
+        self._slot_by_cob = {slot.cob_id: slot for slot in self._slots}
 
     def _pdo_name(self, kind: str, number: int) -> str:
         base = RPDO_MAP if kind == "rpdo" else TPDO_MAP
@@ -475,27 +493,67 @@ class CanopenDrive(Drive):
             raise DriveConfigError(f"canopen PDO {name}", str(objects), str(exc)) from exc
 
     # ----------------------------------------------------------------------------- callbacks
-    def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        """Notifier thread: one frame owed per SYNC; while more than one is owed the frame
-        belongs to an earlier SYNC whose deadline has passed (late: dropped)."""
-        with self._cond:
-            for slot in self._slots:
-                if slot.cob_id == can_id:
-                    break
+    def _on_tpdo(self, slot: _TpdoSlot, data: bytearray, between_cycles: bool) -> None:
+        """One frame owed per SYNC; while more than one is owed the frame belongs to an
+        earlier SYNC whose deadline has passed (late: dropped). between_cycles: read before
+        this cycle's SYNC went out, so late whatever the count says."""
+        slot.received += 1
+        stats = self.stats
+        stats.frames_received += 1
+        if slot.outstanding <= 0:
+            stats.unexpected_frames += 1
+            return
+        slot.outstanding -= 1
+        if between_cycles:
+            stats.late_frames += 1
+            return
+        if slot.outstanding > 0:
+            stats.late_frames += 1
+            slot.late_this_cycle += 1
+            return
+        slot.data = bytes(data)
+        slot.fresh = True
+
+    def _read_bus(self, deadline: float, done, *, between_cycles: bool = False,
+                  limit: int = 1 << 30) -> None:
+        """Read and dispatch frames until done(), the deadline (perf_counter time) or limit
+        frames; a deadline in the past reads only what is already queued."""
+        bus = self._bus
+        network = self._network
+        assert bus is not None and network is not None
+        by_cob = self._slot_by_cob
+        for _ in range(limit):
+            if done():
+                return
+            remaining = deadline - time.perf_counter()
+            try:
+                msg = bus.recv(remaining if remaining > 0.0 else 0.0)
+            except can.CanError as exc:
+                log.warning("canopen: receiving failed: %s", exc)
+                return
+            if msg is None:
+                return
+            if msg.is_error_frame or msg.is_remote_frame:
+                continue
+            slot = by_cob.get(msg.arbitration_id)
+            if slot is not None:
+                self._on_tpdo(slot, msg.data, between_cycles)
             else:
-                return
-            slot.received += 1
-            if slot.outstanding <= 0:
-                self.stats.unexpected_frames += 1
-                return
-            slot.outstanding -= 1
-            if slot.outstanding > 0:
-                self.stats.late_frames += 1
-                return
-            slot.data = bytes(data)
-            slot.fresh = True
-            if all(s.fresh for s in self._slots):
-                self._cond.notify()
+                network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+
+    def _stop_notifier(self) -> None:
+        network = self._network
+        if network is not None and network.notifier is not None:
+            network.notifier.stop(1.0)
+            network.notifier = None
+        self._pumping = True
+
+    def _start_notifier(self) -> None:
+        network = self._network
+        if network is not None and network.bus is not None and network.notifier is None:
+            network.notifier = can.Notifier(network.bus, network.listeners,
+                                            network.NOTIFIER_CYCLE)
+        self._pumping = False
 
     def _on_emcy(self, error: EmcyError) -> None:
         self._last_emcy = error
@@ -542,20 +600,13 @@ class CanopenDrive(Drive):
         msg = self._rpdo_msg
         msg.data = bytearray(self._rpdo_codec.pack(*values))
         slots = self._slots
-        cond = self._cond
         stats = self.stats
-        with cond:
-            for slot in slots:
-                if slot.outstanding > 0:
-                    slot.overdue_cycles += 1
-                    if slot.overdue_cycles >= RESYNC_CYCLES:
-                        slot.outstanding -= 1
-                        slot.overdue_cycles = 0
-                        stats.written_off += 1
-                else:
-                    slot.overdue_cycles = 0
-                slot.outstanding += 1
-                slot.fresh = False
+        # Frames that came since the last deadline answer earlier SYNCs: settle them first.
+        self._read_bus(0.0, _never, between_cycles=True, limit=_MAX_FRAMES_BETWEEN_CYCLES)
+        for slot in slots:
+            slot.outstanding += 1
+            slot.fresh = False
+            slot.late_this_cycle = 0
         try:
             with self._network.send_lock:  # type: ignore[union-attr]
                 self._bus.send(msg)
@@ -563,21 +614,26 @@ class CanopenDrive(Drive):
         except can.CanError as exc:
             log.warning("canopen: sending RPDO/SYNC failed: %s", exc)
         stats.cycles += 1
-        deadline = t_start + self.config.reply_timeout_s
-        with cond:
-            while not (slots[0].fresh and slots[1].fresh):
-                remaining = deadline - time.perf_counter()
-                if remaining <= 0.0:
-                    break
-                cond.wait(remaining)
-            fresh1, fresh2 = slots[0].fresh, slots[1].fresh
-            data1, data2 = slots[0].data, slots[1].data
+        slot1, slot2 = slots
+        self._read_bus(t_start + self.config.reply_timeout_s,
+                       lambda: slot1.fresh and slot2.fresh)
+        fresh1, fresh2 = slot1.fresh, slot2.fresh
+        data1, data2 = slot1.data, slot2.data
+        for slot in slots:
+            if slot.fresh or slot.late_this_cycle != 1:
+                slot.misaligned_cycles = 0
+                continue
+            slot.misaligned_cycles += 1
+            if slot.misaligned_cycles >= RESYNC_CYCLES and slot.outstanding >= 1:
+                slot.outstanding -= 1  # the frame of an earlier SYNC is not coming
+                slot.misaligned_cycles = 0
+                stats.written_off += 1
         sw, cur, err, pos, vel = self._feedback_values
         if fresh1:
-            t1 = slots[0].layout.unpack(data1)
+            t1 = slot1.layout.unpack(data1)
             sw, cur, err = t1[self._t1_pos[0]], t1[self._t1_pos[1]], t1[self._t1_pos[2]]
         if fresh2:
-            t2 = slots[1].layout.unpack(data2)
+            t2 = slot2.layout.unpack(data2)
             pos, vel = t2[self._t2_pos[0]], t2[self._t2_pos[1]]
         self._feedback_values = (sw, cur, err, pos, vel)
         self.last_complete = fresh1 and fresh2
@@ -615,12 +671,13 @@ class CanopenDrive(Drive):
         return text
 
     def drain(self, timeout: float = 0.05) -> int:
-        """Wait (blocking, outside the loop) for owed TPDOs; returns how many never came."""
-        end = time.perf_counter() + timeout
-        with self._cond:
-            while sum(s.outstanding for s in self._slots) and time.perf_counter() < end:
-                self._cond.wait(0.001)
-            owed = sum(max(s.outstanding, 0) for s in self._slots)
+        """Read (blocking, from the loop's thread, not inside a period) until no TPDO is owed
+        or the timeout; returns how many are still owed, i.e. never came."""
+        if self._pumping:
+            slots = self._slots
+            self._read_bus(time.perf_counter() + timeout,
+                           lambda: all(s.outstanding <= 0 for s in slots))
+        owed = sum(max(s.outstanding, 0) for s in self._slots)
         self.stats.outstanding = owed
         return owed
 
@@ -649,6 +706,7 @@ class CanopenDrive(Drive):
     def _teardown(self, *, best_effort_disable: bool) -> None:
         self._operational = False
         node, network = self._node, self._network
+        self._start_notifier()  # SDO answers need a reader again
         if node is not None and network is not None and network.bus is not None:
             if best_effort_disable:
                 try:
@@ -674,12 +732,12 @@ class CanopenDrive(Drive):
         if self._emulator_drive is not None:
             self._emulator_drive.close()
 
-    def sim_truth(self) -> SimTruth | None:
+    def sim_truth(self, stamp_ns: int | None = None) -> SimTruth | None:
         """Ground truth of the emulated drive's plant (canopen.emulate); None on hardware."""
         sim = self._emulator_drive
         if sim is None or sim.device is None:
             return None
-        return sim.sim_truth()
+        return sim.sim_truth(stamp_ns)
 
     def __repr__(self) -> str:
         cfg = self.config

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import logging
 import struct
-import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -102,7 +101,8 @@ class EmulatedElmoSlave:
     tests pass a modified one (an entry missing or read-only) to see the master's error.
     overrides: {(index, subindex): value} written into the object dictionary after the
     device's own values (e.g. a wrong 0x6075 for a units test). bus: an already-open
-    python-can bus (else one is opened from interface/channel/bitrate).
+    python-can bus (else one is opened from interface/channel/bitrate). on_sync(controlword,
+    target, result): called for every SYNC processed, after the step, before the TPDOs go out.
     """
 
     def __init__(
@@ -142,7 +142,6 @@ class EmulatedElmoSlave:
         self._sync_cob_id = 0x80
         self._last_error_code = 0
         self._started = False
-        self._lock = threading.Lock()
 
     # ----------------------------------------------------------------------------- lifecycle
     def start(self) -> EmulatedElmoSlave:
@@ -174,6 +173,7 @@ class EmulatedElmoSlave:
         self.node.nmt.stop_heartbeat()
         if self._own_bus:
             self.network.disconnect()  # stops the notifier, shuts the bus down
+            self._bus = None
         else:
             if self.network.notifier is not None:
                 self.network.notifier.stop()
@@ -391,6 +391,8 @@ class EmulatedElmoSlave:
                 node.emcy.reset()
             self._last_error_code = error_code
 
+        if self.on_sync is not None:  # before the TPDOs: whoever got them sees the record
+            self.on_sync(controlword, target, result)
         count = counters.syncs
         for pdo in self._tpdos:
             ttype = pdo.transmission_type
@@ -399,5 +401,3 @@ class EmulatedElmoSlave:
             payload = b"".join(self._raw(e.index, e.subindex) for e in pdo.layout.objects)
             self.network.send_message(pdo.cob_id, payload)
             counters.tpdos_sent += 1
-        if self.on_sync is not None:
-            self.on_sync(controlword, target, result)

@@ -1,0 +1,288 @@
+"""The design optimizer: Algorithm 1 of the paper (grid search for the largest take-off energy)
+followed by a local refinement, for the EVRR-K (r, S0, delta_theta) and the FRR-K (k), at every
+initial angle of a study.
+
+1. Grid: every grid design of both types at every initial angle, simulated together by
+   model.takeoff.simulate_jump_batch (explosive control, the paper's simplified model).  For a
+   fixed leg, H = W_takeoff / (M g) - y_CoM,s, so maximizing H is maximizing W_takeoff.
+2. Refinement (optional): from the best grid design, a bounded Nelder-Mead on (r, S0,
+   delta_theta) measured in grid steps (EVRR-K), a bounded scalar search on k over the two
+   neighbouring grid cells (FRR-K).  The refined design is kept only if it is higher than the
+   grid's best; the report gives both.
+
+Designs that cannot jump are counted with their reasons, never given a height.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import optimize as sciopt
+from tqdm import tqdm
+
+from ..model import BallScrewParams, FixedRatioParams
+from ..model.takeoff import DesignBatch, simulate_jump_batch, status_reason
+from .study import DesignStudy, GridRange
+
+EVRR = "EVRR-K"
+FRR = "FRR-K"
+
+
+@dataclass
+class DesignOutcome:
+    """The best design of one type at one initial angle (SI units)."""
+
+    kind: str
+    q2_0: float
+    can_jump: bool
+    params: BallScrewParams | FixedRatioParams | None
+    height: float  # m; 0 when nothing can jump
+    w_takeoff: float  # J
+    t_takeoff: float  # s
+    q2_takeoff: float  # rad
+    reason: str  # how it took off, or why nothing of this type can jump
+    stage: str  # "grid" or "refined"
+    at_bounds: tuple[str, ...] = ()  # e.g. ("S0=min",): the optimum sits on the search range
+    evaluations: int = 0  # simulations spent (grid designs at this angle, or refinement)
+
+
+@dataclass
+class AngleResult:
+    q2_0: float
+    evrr_grid: DesignOutcome
+    frr_grid: DesignOutcome
+    evrr: DesignOutcome  # refined (or the grid's best if refinement is off / no better)
+    frr: DesignOutcome
+    cannot_jump: dict[str, dict[str, int]] = field(default_factory=dict)  # kind -> reason -> n
+
+    @property
+    def improvement_percent(self) -> float | None:
+        return improvement(self.evrr, self.frr)
+
+    @property
+    def grid_improvement_percent(self) -> float | None:
+        return improvement(self.evrr_grid, self.frr_grid)
+
+
+@dataclass
+class StudyResult:
+    study: DesignStudy
+    angles: list[AngleResult]
+    grid_designs: dict[str, int]  # simulated per type (all angles)
+    refined: bool
+    timings: dict[str, float]  # s: grid, refine, total
+
+
+def improvement(evrr: DesignOutcome, frr: DesignOutcome) -> float | None:
+    """EVRR-K height over FRR-K height, in % (None when one of them cannot jump)."""
+    if not (evrr.can_jump and frr.can_jump) or frr.height <= 0.0:
+        return None
+    return 100.0 * (evrr.height / frr.height - 1.0)
+
+
+# ------------------------------------------------------------------------------ evaluation
+class Simulator:
+    """simulate_jump_batch with the study's leg, motor and settings."""
+
+    def __init__(self, study: DesignStudy) -> None:
+        self.study = study
+        self.calls = 0
+
+    def run(self, designs: DesignBatch, q2_0: np.ndarray | float,
+            progress: Callable[[int], object] | None = None) -> dict[str, np.ndarray]:
+        s = self.study
+        self.calls += len(designs)
+        return simulate_jump_batch(designs, s.leg, s.motor, q2_0, dt=s.dt, t_max=s.t_max,
+                                   q2_takeoff=s.q2_takeoff, g=s.g, progress=progress)
+
+    def height(self, design: BallScrewParams | FixedRatioParams, q2_0: float) -> float:
+        res = self.run(DesignBatch.from_params([design]), q2_0)
+        return float(res["height"][0])
+
+
+def evrr_grid(study: DesignStudy) -> DesignBatch:
+    """All EVRR-K grid designs, r slowest, delta_theta fastest."""
+    r, s0, dth = np.meshgrid(study.r.values(), study.S0.values(), study.delta_theta.values(),
+                             indexing="ij")
+    return DesignBatch.ball_screw(r.ravel(), s0.ravel(), study.screw_lead, dth.ravel())
+
+
+def frr_grid(study: DesignStudy) -> DesignBatch:
+    return DesignBatch.fixed_ratio(study.k.values())
+
+
+def _tile(designs: DesignBatch, n: int) -> DesignBatch:
+    return DesignBatch(designs.kind, *(np.tile(getattr(designs, a), n)
+                                       for a in ("r", "S0", "Q", "delta_theta", "k")))
+
+
+def _outcome(kind: str, q2_0: float, designs: DesignBatch, res: dict[str, np.ndarray],
+             offset: int, n: int, study: DesignStudy, stage: str) -> tuple[DesignOutcome,
+                                                                             dict[str, int]]:
+    """The best of res[offset: offset + n] and the cannot-jump reasons of that slice."""
+    sl = slice(offset, offset + n)
+    heights = np.where(res["can_jump"][sl], res["height"][sl], -np.inf)
+    failures = Counter(status_reason(int(s)) for s, ok in
+                       zip(res["status"][sl], res["can_jump"][sl], strict=True) if not ok)
+    if not np.isfinite(heights).any():
+        reason = failures.most_common(1)[0][0] if failures else "no designs"
+        return DesignOutcome(kind, q2_0, False, None, 0.0, 0.0, 0.0, q2_0, reason, stage,
+                             evaluations=n), dict(failures)
+    i = int(np.argmax(heights))
+    j = offset + i
+    params = designs.params(i)
+    out = DesignOutcome(kind, q2_0, True, params, float(res["height"][j]),
+                        float(res["w_takeoff"][j]), float(res["t_takeoff"][j]),
+                        float(res["q2_takeoff"][j]), status_reason(int(res["status"][j])),
+                        stage, at_bounds(params, study), evaluations=n)
+    return out, dict(failures)
+
+
+def at_bounds(params: BallScrewParams | FixedRatioParams, study: DesignStudy) -> tuple[str, ...]:
+    """Which parameters of a design sit on their search range's ends."""
+    checks: list[tuple[str, float, GridRange]]
+    if isinstance(params, FixedRatioParams):
+        checks = [("k", params.k, study.k)]
+    else:
+        checks = [("r", params.r, study.r), ("S0", params.S0, study.S0),
+                  ("delta_theta", params.delta_theta, study.delta_theta)]
+    found = []
+    for name, value, rng in checks:
+        if rng.max == rng.min:
+            continue  # a fixed parameter is not an optimum on a bound
+        tol = 1e-6 * (rng.max - rng.min)
+        if value <= rng.min + tol:
+            found.append(f"{name}=min")
+        elif value >= rng.max - tol:
+            found.append(f"{name}=max")
+    return tuple(found)
+
+
+# ------------------------------------------------------------------------------ refinement
+def refine_evrr(sim: Simulator, study: DesignStudy, start: DesignOutcome) -> DesignOutcome:
+    """Bounded Nelder-Mead on (r, S0, delta_theta), in grid-step units, from the grid's best."""
+    assert isinstance(start.params, BallScrewParams)
+    ranges = (study.r, study.S0, study.delta_theta)
+    x0 = np.array([start.params.r, start.params.S0, start.params.delta_theta])
+    free = [i for i, rg in enumerate(ranges) if rg.max > rg.min]
+    if not free:
+        return start
+    lo = np.array([ranges[i].min for i in free])
+    step = np.array([ranges[i].step for i in free])
+    span = np.array([(ranges[i].max - ranges[i].min) / ranges[i].step for i in free])
+    u0 = (x0[free] - lo) / step
+    cache: dict[tuple[float, ...], float] = {}
+
+    def params_at(u: np.ndarray) -> BallScrewParams:
+        x = x0.copy()
+        x[free] = lo + np.clip(u, 0.0, span) * step
+        return BallScrewParams(r=float(x[0]), S0=float(x[1]), Q=study.screw_lead,
+                               delta_theta=float(x[2]))
+
+    def objective(u: np.ndarray) -> float:
+        key = tuple(np.round(u, 12))
+        if key not in cache:
+            cache[key] = -sim.height(params_at(u), start.q2_0)
+        return cache[key]
+
+    # Initial simplex: one grid step along each free axis, inward at a bound.
+    simplex = [u0]
+    for j in range(len(free)):
+        e = u0.copy()
+        e[j] += 1.0 if u0[j] + 1.0 <= span[j] else -1.0
+        simplex.append(e)
+    res = sciopt.minimize(objective, u0, method="Nelder-Mead",
+                          bounds=list(zip(np.zeros(len(free)), span, strict=True)),
+                          options={"initial_simplex": np.array(simplex),
+                                   "maxfev": study.max_evaluations, "xatol": 1e-3,
+                                   "fatol": 1e-7})
+    return _refined(sim, study, start, params_at(np.asarray(res.x)), -float(res.fun),
+                    len(cache))
+
+
+def refine_frr(sim: Simulator, study: DesignStudy, start: DesignOutcome) -> DesignOutcome:
+    """Bounded scalar search for k over the grid cells either side of the grid's best."""
+    assert isinstance(start.params, FixedRatioParams)
+    rg = study.k
+    if rg.max == rg.min:
+        return start
+    lo = max(rg.min, start.params.k - rg.step)
+    hi = min(rg.max, start.params.k + rg.step)
+    evaluations = 0
+
+    def objective(k: float) -> float:
+        nonlocal evaluations
+        evaluations += 1
+        return -sim.height(FixedRatioParams(k=float(k)), start.q2_0)
+
+    res = sciopt.minimize_scalar(objective, bounds=(lo, hi), method="bounded",
+                                 options={"xatol": 1e-4, "maxiter": study.max_evaluations})
+    return _refined(sim, study, start, FixedRatioParams(k=float(res.x)), -float(res.fun),
+                    evaluations)
+
+
+def _refined(sim: Simulator, study: DesignStudy, start: DesignOutcome,
+             params: BallScrewParams | FixedRatioParams, height: float,
+             evaluations: int) -> DesignOutcome:
+    if not height > start.height:
+        return DesignOutcome(**{**start.__dict__, "evaluations": evaluations})
+    res = sim.run(DesignBatch.from_params([params]), start.q2_0)
+    return DesignOutcome(start.kind, start.q2_0, bool(res["can_jump"][0]), params,
+                         float(res["height"][0]), float(res["w_takeoff"][0]),
+                         float(res["t_takeoff"][0]), float(res["q2_takeoff"][0]),
+                         status_reason(int(res["status"][0])), "refined",
+                         at_bounds(params, study), evaluations)
+
+
+# ------------------------------------------------------------------------------ the study
+def run_study(study: DesignStudy, *, refine: bool | None = None, progress: bool = False
+              ) -> StudyResult:
+    """Grid (+ refinement) for both types at every initial angle of the study."""
+    t_start = time.perf_counter()
+    sim = Simulator(study)
+    angles = np.asarray(study.initial_angles)
+    n_a = angles.size
+    grids = {EVRR: evrr_grid(study), FRR: frr_grid(study)}
+    results: dict[str, dict[str, np.ndarray]] = {}
+    for kind, designs in grids.items():
+        n = len(designs)
+        all_designs = _tile(designs, n_a)
+        q2_0 = np.repeat(angles, n)
+        with tqdm(total=n * n_a, desc=f"{kind} grid", unit="design", disable=not progress,
+                  leave=False) as bar:
+            results[kind] = sim.run(all_designs, q2_0, progress=bar.update)
+    t_grid = time.perf_counter()
+
+    do_refine = study.refine if refine is None else refine
+    per_angle: list[AngleResult] = []
+    with tqdm(total=2 * n_a, desc="refinement", disable=not (progress and do_refine),
+              leave=False) as bar:
+        for a, q2_0 in enumerate(angles):
+            out: dict[str, DesignOutcome] = {}
+            cannot: dict[str, dict[str, int]] = {}
+            for kind, designs in grids.items():
+                out[kind], cannot[kind] = _outcome(kind, float(q2_0), designs, results[kind],
+                                                   a * len(designs), len(designs), study, "grid")
+            evrr, frr = out[EVRR], out[FRR]
+            if do_refine and evrr.can_jump:
+                evrr = refine_evrr(sim, study, evrr)
+            bar.update()
+            if do_refine and frr.can_jump:
+                frr = refine_frr(sim, study, frr)
+            bar.update()
+            per_angle.append(AngleResult(float(q2_0), out[EVRR], out[FRR], evrr, frr, cannot))
+    t_end = time.perf_counter()
+    return StudyResult(study, per_angle,
+                       {EVRR: len(grids[EVRR]) * n_a, FRR: len(grids[FRR]) * n_a}, do_refine,
+                       {"grid": t_grid - t_start, "refine": t_end - t_grid,
+                        "total": t_end - t_start})
+
+
+def flexion_deg(q2: float) -> float:
+    """Knee flexion in degrees (q2 = -2.618 rad -> 150 deg)."""
+    return -math.degrees(q2)
