@@ -4,8 +4,9 @@
 - ros_env: ros_domain put into os.environ with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (for
   in-process rclpy); returns the id. Restored after the test.
 - ros_session: an in-process RosSession (own rclpy Context, executor thread) on ros_env.
-- node_process: factory(argv, name=...) -> started NodeProcess on ros_domain, output under
-  tmp_path; every process still running at teardown is stopped.
+- node_process: factory(argv, name=None, domain_id=None, env=None) -> started NodeProcess on
+  ros_domain (or domain_id, or exactly env), output under tmp_path; every process still
+  running at teardown is stopped (SIGINT).
 Parallel pytest runs on one machine: give each its own EVRR_TEST_DOMAIN_BASE/COUNT.
 """
 

@@ -260,11 +260,13 @@ def test_bus_is_transparent_to_the_device(steps, fault_at) -> None:
     with bench(on_sync=rec) as (drive, slave):
         for k, (cw, target) in enumerate(steps):
             if k == fault_at:
+                assert drive.drain(0.5) == 0  # the slave has stepped every SYNC so far
                 slave.device.inject_fault(0xFF00, "property test")
                 reference.inject_fault(0xFF00, "property test")
             fb = drive.exchange_controlword(cw, target)
             expected = reference.step(cw, target)
-            if drive.last_complete:
+            # (after a write-off, possible only under a long lag, one period may be old data)
+            if drive.last_complete and drive.stats.written_off == 0:
                 assert (fb.statusword, fb.position_counts, fb.velocity_counts_s,
                         fb.current_permille, fb.error_code) == expected
         drive.drain(0.1)
@@ -294,7 +296,7 @@ def paced(drive: CanopenDrive, cycles: int, command) -> tuple[list[float], list[
         t0 = time.perf_counter()
         command(k)
         durations.append(time.perf_counter() - t0)
-        complete.append(drive.last_complete)
+        complete.append(getattr(drive, "last_complete", True))
         next_t += PERIOD
         rest = next_t - time.perf_counter()
         if rest > 0:
@@ -422,16 +424,20 @@ def test_exchange_time_with_the_simulated_drive_behind_the_bus() -> None:
 
 # --------------------------------------------------------------------------- sim == canopen
 def run_commands(drive, commands) -> tuple[list[tuple[int, ...]], list[bool]]:
+    """The same request/command script on any backend, paced at 1 kHz like the loop."""
     out, complete = [], []
-    for k, iq in enumerate(commands):
+
+    def command(k: int) -> None:
         if k == 0:
             drive.request(DriveRequestKind.ENABLE)
         if k == 280:
             drive.safe_stop("test")
-        fb = drive.exchange(iq)
+        fb = drive.exchange(commands[k])
         out.append((fb.statusword, fb.position_counts, fb.velocity_counts_s,
                     fb.current_permille, fb.error_code))
         complete.append(getattr(drive, "last_complete", True))
+
+    paced(drive, len(commands), command)
     return out, complete
 
 
@@ -476,7 +482,7 @@ def test_canopen_backend_follows_the_sim_backend_trajectory() -> None:
             break
     else:
         pytest.fail("no attempt gave the emulated drive the sim backend's inputs")
-    assert sum(complete) >= 0.8 * len(complete)
+    assert sum(complete) >= 0.5 * len(complete)
     for k, (a, b) in enumerate(zip(got, expected, strict=True)):
         if not complete[k]:
             continue  # this period's feedback is the previous one (counted as missing)

@@ -224,3 +224,40 @@ def test_a_drive_fault_mid_flight_zeroes_the_current_at_once():
     fault_idx = run.transitions[-1][0]
     assert all(s.iq_command == 0.0 and s.iq_applied == 0.0
                for s in run.samples[fault_idx:])
+
+
+def test_the_defaults_also_jump_on_the_drivers_simulated_elmo():
+    """Cross-check on evrr_drivers' sim backend (current-loop lag, per-mille current, encoder
+    speed): the same defaults take it through the whole sequence. The controller itself never
+    imports evrr_drivers; only this test does."""
+    drive_mod = pytest.importorskip("evrr_drivers.drive")
+    node_mod = pytest.importorskip("evrr_drivers.driver_node")
+    values = {s.name: s.default for s in node_mod.ALL_PARAM_SPECS}
+    drive = drive_mod.make_drive("sim", node_mod.drive_config("sim", values, PLATFORM, DT))
+    drive.open()
+    try:
+        cfg = load_config(file_values(), PLATFORM)
+        sm = JumpStateMachine.from_platform(cfg, PLATFORM)
+        phases, iq, apex = [], 0.0, 0.0
+        for i in range(6000):
+            fb = drive.exchange(iq)
+            status = DriveStatus(fb.state, fb.statusword, fb.error_code, fb.fault_text)
+            out = sm.step(MotorState(T0_NS + i * 1_000_000, fb.motor_angle, fb.motor_speed,
+                                     fb.iq_actual), status)
+            results = [out]
+            if i == 100 or (sm.phase is JumpPhase.READY and JumpPhase.BURST not in phases):
+                results.append(sm.handle_command(
+                    JumpCommandKind.POSITION if i == 100 else JumpCommandKind.START))
+            for r in results:
+                if r.drive_request is not None:
+                    drive.request(r.drive_request)
+                if r.transition is not None:
+                    phases.append(r.transition.phase)
+            apex = max(apex, drive.sim_truth().com_height)
+            iq = out.iq_command
+            if sm.phase in (JumpPhase.DONE, JumpPhase.FAULT):
+                break
+    finally:
+        drive.close()
+    assert phases == JUMP, [(tr.phase.value, tr.reason) for tr in sm.transitions]
+    assert apex - PLATFORM.leg.com_height_straight > 0.15

@@ -89,12 +89,12 @@ class Script:
         assert wait_until(lambda: text in self.proc.output(), timeout), self.proc.output()
 
 
-@pytest.fixture
-def controller(tmp_path, node_process, ros_session):
+@pytest.fixture(params=["events", "single"])
+def controller(request, tmp_path, node_process, ros_session):
     extra = tmp_path / "test_params.yaml"
     extra.write_text(yaml.safe_dump({"jump_controller": {"ros__parameters": TEST_PARAMS}}))
     node = ros_session.create_node("controller_script")
-    proc = node_process([VENV_BIN / "jump_controller", "--executor", "events", "--ros-args",
+    proc = node_process([VENV_BIN / "jump_controller", "--executor", request.param, "--ros-args",
                          "--params-file", CONFIG / "platform_1dof.yaml",
                          "--params-file", CONFIG / "jump_controller.yaml",
                          "--params-file", extra], name="jump_controller")

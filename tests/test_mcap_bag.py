@@ -26,7 +26,7 @@ from evrr_control.recording.mcap_bag import (
     recover_bag,
     scan_mcap,
 )
-from evrr_control.recording.recorder import BagRecorder, serialize_for_bag
+from evrr_control.recording.recorder import BagRecorder, CdrTemplate, serialize_for_bag
 from evrr_msgs_py.drive import (
     CurrentCommand,
     DriveRequest,
@@ -38,6 +38,8 @@ from evrr_msgs_py.drive import (
 from evrr_msgs_py.jump import JumpCommand, JumpCommandKind, JumpPhase, JumpReport, PhaseTransition
 from evrr_msgs_py.knee import ComVelocity, JointPower, KneeState
 from evrr_msgs_py.sim import SimTruth
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from evrr_msgs_py import topics
@@ -401,3 +403,20 @@ def test_sigterm_closes_the_bag_cleanly(tmp_path):
     with Reader(bag) as reader:
         assert reader.message_count == closed
         assert sum(1 for _ in reader.messages()) == closed
+
+
+@settings(max_examples=100, deadline=None)
+@given(stamp=st.integers(min_value=0, max_value=(2**31 - 1) * 10**9 + 999_999_999),
+       values=st.lists(st.floats(allow_nan=False, width=64), min_size=3, max_size=3))
+def test_cdr_template_equals_a_full_serialization(stamp, values):
+    knee = CdrTemplate(lambda s, v: KneeState(s, *v).to_msg(), 3)
+    assert knee(stamp, values) == serialize_for_bag(KneeState(stamp, *values).to_msg())
+    power = CdrTemplate(lambda s, v: JointPower(v[0]).to_msg(), 1, stamped=False)
+    assert power(0, values[:1]) == serialize_for_bag(JointPower(values[0]).to_msg())
+
+
+def test_cdr_template_refuses_a_variable_layout():
+    from std_msgs.msg import String
+
+    with pytest.raises(ValueError):
+        CdrTemplate(lambda s, v: String(data=f"{v[0]}"), 1, stamped=False)

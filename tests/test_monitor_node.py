@@ -56,8 +56,8 @@ class Feeder:
         self.sent_states: list[MotorState] = []
 
     def wait_for_monitor(self, timeout: float = 30.0) -> None:
-        # Each input has the monitor's typed subscription and the recorder's raw one.
-        ok = wait_until(lambda: all(p.get_subscription_count() >= 2
+        # One (raw) subscription of the monitor per input: it records and computes.
+        ok = wait_until(lambda: all(p.get_subscription_count() >= 1
                                     for p in self.pubs.values()), timeout)
         assert ok, "the monitor's subscriptions did not appear"
         # Matching is not symmetric: give the monitor's readers time to match our writers too

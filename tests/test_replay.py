@@ -14,7 +14,7 @@ from evrr_control.analysis.replay_cli import EXIT_BAD_INPUT
 from evrr_control.analysis.replay_cli import main as replay_main
 from evrr_control.analysis.synthetic import ScriptedJump, scripted_jump
 from evrr_control.recording.mcap_bag import BagTopic, McapBagWriter
-from evrr_control.recording.recorder import serialize_for_bag
+from evrr_control.recording.recorder import recording_qos, serialize_for_bag
 from evrr_msgs_py.jump import JumpReport
 
 from evrr_msgs_py import topics
@@ -39,7 +39,9 @@ class RawCollector:
     def __init__(self, node, spec) -> None:
         self.items: list[tuple[float, bytes]] = []
         self._lock = threading.Lock()
-        node.create_subscription(spec.msg_type, spec.name, self._cb, spec.qos, raw=True)
+        # A deep history: this test process may be slow for a moment on a loaded machine.
+        node.create_subscription(spec.msg_type, spec.name, self._cb,
+                                 recording_qos(spec.qos, 5000), raw=True)
 
     def _cb(self, data: bytes) -> None:
         with self._lock:

@@ -99,6 +99,24 @@ def test_lock_step_batch_matches_reference_design_by_design():
     assert {TAKEOFF_ANGLE, TAKEOFF_MOTOR_SPEED, FAIL_STATIC_LOAD} <= statuses
 
 
+def test_streamed_designs_keep_their_own_clock():
+    """With a narrow working set, designs start at different steps as others finish; each
+    must still time out (and take off) on its own clock, as in the scalar loop."""
+    rng = np.random.default_rng(5)
+    designs = [FixedRatioParams(k=rng.uniform(12.0, 40.0)) for _ in range(40)]
+    q2_0 = rng.choice(ANGLES, len(designs))
+    t_max = 0.25  # some take off before, some not
+    batch = simulate_jump_batch(designs, LEG, MOTOR, q2_0, dt=1e-3, t_max=t_max,
+                                chunk_size=6, scalar_tail=0)
+    statuses = []
+    for i, d in enumerate(designs):
+        ref = simulate_jump_scalar_reference(d, LEG, MOTOR, float(q2_0[i]), dt=1e-3,
+                                             t_max=t_max)
+        _assert_same(batch, i, ref)
+        statuses.append(ref.status)
+    assert FAIL_TIMEOUT in statuses and TAKEOFF_MOTOR_SPEED in statuses
+
+
 def test_tabulated_motor_envelope_agrees_across_implementations():
     motor = MotorParams(envelope_speeds=(0.0, 150.0, 300.0, 420.0),
                         envelope_torques=(9.0, 9.0, 4.5, 1.0))

@@ -11,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 
+import pytest
+
 from evrr_msgs_py import topics
 from tests.support.contract_traffic import sample_value
 from tests.support.ros_processes import DOMAINS, TopicProbe, wait_until
@@ -154,3 +156,15 @@ def test_raw_received_bytes_decode_in_rosbags_exactly(ros_session) -> None:
         assert len(reserialized) == len(raw[spec.name][0]), spec.name
         msg = deserialize_message(raw[spec.name][0], spec.msg_type)
         assert decode(spec, msg) == decode(spec, sample_msg(spec, 7)), spec.name
+
+
+def test_domain_allocator_never_repeats_and_stays_in_range() -> None:
+    from tests.support.ros_processes import DomainAllocator
+
+    alloc = DomainAllocator(230, 3)
+    assert [alloc.allocate() for _ in range(3)] == [230, 231, 232]
+    with pytest.raises(RuntimeError, match="all 3 test ROS domain ids"):
+        alloc.allocate()
+    with pytest.raises(ValueError, match=r"0\.\.232"):
+        DomainAllocator(230, 4)
+    assert DomainAllocator.from_env({"EVRR_TEST_DOMAIN_BASE": "60"}).count == 232 - 60 + 1

@@ -28,8 +28,10 @@ class NodeSpec:
         args = ["--ros-args", "-r", f"__node:={self.name}"]
         for f in self.params_files:
             args += ["--params-file", str(f)]
+        # '-p node:name:=v' lands in this node's own key, applied after the files' sections;
+        # a bare '-p name:=v' would go to '/**' and lose to the node's params-file section.
         for key, value in self.overrides.items():
-            args += ["-p", f"{key}:={value}"]
+            args += ["-p", f"{self.name}:{key}:={value}"]
         return args
 
 

@@ -49,6 +49,7 @@ class Operator(Node):
         super().__init__("evrr_jump_operator")
         self.phases: list[PhaseTransition] = []
         self.report: JumpReport | None = None
+        self.motor_states = 0
         self.changed = threading.Condition()
         self.cmd_pub = self.create_publisher(
             topics.JUMP_COMMAND.msg_type, topics.JUMP_COMMAND.name, topics.JUMP_COMMAND.qos)
@@ -56,6 +57,19 @@ class Operator(Node):
                                  self._on_phase, topics.JUMP_PHASE.qos)
         self.create_subscription(topics.JUMP_REPORT.msg_type, topics.JUMP_REPORT.name,
                                  self._on_report, topics.JUMP_REPORT.qos)
+        self.create_subscription(topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name,
+                                 self._on_motor_state, topics.MOTOR_STATE.qos)
+
+    def _on_motor_state(self, _msg) -> None:
+        self.motor_states += 1
+        if self.motor_states == 1:
+            with self.changed:
+                self.changed.notify_all()
+
+    def pipeline_up(self) -> bool:
+        """Driver streaming, controller latched its phase, monitor publishing."""
+        return (self.motor_states > 0 and self.phase is not None
+                and self.count_publishers(topics.KNEE_STATE.name) > 0)
 
     def _on_phase(self, msg) -> None:
         t = PhaseTransition.from_msg(msg)
@@ -171,9 +185,12 @@ def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
                   f"see its log", file=sys.stderr)
         return failed is None and not interrupted.is_set()
 
-    # The controller publishes its (latched) phase once it is up: that is our readiness signal.
-    if not op.wait_for(lambda: op.phase is not None or not alive(), min(30.0, left())):
-        print("error: jump_controller did not come up", file=sys.stderr)
+    # Readiness: the driver streams motor state, the controller has latched its phase and the
+    # monitor (recorder) publishes; only then does anything move.
+    if not op.wait_for(lambda: op.pipeline_up() or not alive(), min(30.0, left())):
+        print(f"error: the pipeline did not come up (motor states {op.motor_states}, phase "
+              f"{op.phase}, monitor {op.count_publishers(topics.KNEE_STATE.name) > 0})",
+              file=sys.stderr)
         return 1
     if not alive():
         return 1

@@ -16,10 +16,11 @@ STATE_STREAM = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-# Commands answering a state: the newest wins, but every one is recorded, so reliable.
+# Commands answering a state: the newest wins, but every one is recorded, so reliable with
+# 100 ms of history for a recorder that falls behind.
 COMMAND_STREAM = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=10,
+    depth=100,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )

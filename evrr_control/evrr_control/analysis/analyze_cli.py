@@ -92,6 +92,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"plot: {png}")
             else:
                 print("no plot: the bag holds no /evrr/motor_state sample", file=sys.stderr)
+    except BrokenPipeError:  # output piped into `head`: not our failure
+        sys.stderr.close()
+        return EXIT_OK if result.complete else EXIT_PARTIAL
     except Exception as exc:  # an analysis bug must still end with a clear message
         import traceback
 

@@ -6,7 +6,9 @@ Subscribes /evrr/motor_state (answers every state at once, from the callback, wi
 power-state requests the state machine makes on /evrr/drive_request. A wall-clock timer
 faults the controller when the motor-state stream stops for stale_state_ms.
 
-    jump_controller [--executor single|events|multi] --ros-args --params-file FILE ...
+    jump_controller [--executor events|single|multi] --ros-args --params-file FILE ...
+
+(default executor: events, rclpy's EventsExecutor: the lowest state -> command latency.)
 
 Exit codes (evrr_msgs_py.runtime): 0 clean, 2 bad parameters (before anything is published),
 1 runtime failure.
@@ -143,7 +145,9 @@ class JumpControllerNode(EvrrNode):
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv if argv is None else argv)
     parser = argparse.ArgumentParser(prog="jump_controller", add_help=False)
-    parser.add_argument("--executor", choices=EXECUTORS, default="single")
+    # EventsExecutor: lower overhead than the SingleThreadedExecutor (a test node's round trip
+    # state -> command, median 0.6-1.0 ms vs 1.0-1.1 ms on this machine; p99 ~5 ms for both).
+    parser.add_argument("--executor", choices=EXECUTORS, default="events")
     # Only what precedes --ros-args is ours; ROS arguments pass through untouched.
     split = args.index("--ros-args") if "--ros-args" in args else len(args)
     own, rest = parser.parse_known_args(args[1:split])

@@ -38,7 +38,7 @@ Three implementations of these equations, cross-checked by tests/test_takeoff.py
 - simulate_jump_scalar_reference: the same loop fed by closed-form primitives written with
   ``math`` only (no numpy): the benchmark baseline.
 - simulate_jump_batch: many designs in lock-step with numpy (what the optimizer uses); designs
-  leave the working arrays as they finish.
+  leave the working arrays as they finish and queued designs take their places.
 All use the same fixed-step RK4; halving dt from 5e-4 s changes H by far less than 1 mm.
 """
 
@@ -95,7 +95,7 @@ STATUS_REASONS: dict[int, str] = {
 }
 _MARGIN_EVENTS = (TAKEOFF_ANGLE, TAKEOFF_MOTOR_SPEED, TAKEOFF_RATIO_ZERO)  # margins' order
 COMPACT_FRACTION = 0.05  # share of finished designs that triggers dropping them (batch)
-SCALAR_TAIL = 32  # designs left in a batch chunk that the scalar loop finishes
+SCALAR_TAIL = 32  # designs still in stance, none queued: the batch hands them to the scalar loop
 _EVENT_ITERATIONS = 12  # regula falsi steps locating take-off within the last RK4 step
 
 
@@ -641,8 +641,9 @@ class _RatioKernel:
         cd, sd = np.cos(dth), np.sin(dth)
         # sin(theta) = 2 sd c^2 - sd + 2 cd sn c;  cos(theta) = -(2 cd c^2 - cd - 2 sd sn c)
         b = 2.0 * r * big_r
-        self.consts = np.stack((gain * 2.0 * sd, gain * sd, gain * 2.0 * cd,
-                                big_r * big_r + r * r - b * cd, 2.0 * b * cd, 2.0 * b * sd))
+        # separate contiguous arrays (a row of a 2-D array indexed by columns is strided)
+        self.consts = (gain * 2.0 * sd, gain * sd, gain * 2.0 * cd,
+                       big_r * big_r + r * r - b * cd, 2.0 * b * cd, 2.0 * b * sd)
 
     def ratio(self, c: np.ndarray, cc: np.ndarray, sn: np.ndarray) -> np.ndarray:
         """k at c = cos(q2/2), cc = c^2, sn = -sin(q2/2)."""
@@ -668,7 +669,7 @@ class _RatioKernel:
         if self.fixed:
             other.k = self.k[keep]
         else:
-            other.consts = self.consts[:, keep]
+            other.consts = tuple(x[keep] for x in self.consts)
         return other
 
 
@@ -683,11 +684,13 @@ def simulate_jump_batch(designs: DesignBatch | Sequence[BallScrewParams | FixedR
 
     q2_0: one initial angle for all designs or one per design.  Returns arrays (one entry per
     design): w_takeoff, height, t_takeoff, q2_takeoff, com_velocity_takeoff (float), can_jump
-    (bool), status (int, see STATUS_REASONS).  ``progress(n)`` is called after every chunk of
-    n designs (for a progress bar).  Designs are integrated in chunks of ``chunk_size`` (about
-    the fastest on a 2 MB L2 cache); once no more than ``scalar_tail`` designs of a chunk are
-    still in stance the scalar loop finishes them, as numpy's per-call overhead (~70 us per
-    step) would then cost more than plain Python (~4 us per design-step); 0: numpy to the end.
+    (bool), status (int, see STATUS_REASONS).  ``progress(n)`` is called whenever another
+    n designs have started (for a progress bar).  At most ``chunk_size`` designs are integrated at a
+    time (about the fastest width on a 2 MB L2 cache); finished designs leave the working
+    arrays and queued ones take their places (the ODE is autonomous, so each design keeps its
+    own clock).  Once no design is queued and no more than ``scalar_tail`` are still in stance,
+    the scalar loop finishes them: numpy's per-call overhead (~70 us per step) would then cost
+    more than plain Python (~4 us per design-step).  scalar_tail=0: numpy to the end.
     """
     check_settings(dt, t_max, q2_takeoff, g)
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
@@ -708,11 +711,7 @@ def simulate_jump_batch(designs: DesignBatch | Sequence[BallScrewParams | FixedR
     out = _empty_results(n)
     dyn = _BatchDynamics(LegCoefficients(leg_p), MotorEnvelope(motor_p), q2_takeoff, g)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for start in range(0, n, chunk_size):
-            index = np.arange(start, min(n, start + chunk_size))
-            _run_chunk(designs, index, q0[index], dyn, dt, t_max, out, scalar_tail)
-            if progress is not None:
-                progress(index.size)
+        _run_stream(designs, q0, dyn, dt, t_max, out, chunk_size, scalar_tail, progress)
     return out
 
 
@@ -838,91 +837,156 @@ def _rk4_sum(y: np.ndarray, sixth: float | np.ndarray, k1: np.ndarray, k2: np.nd
     return out
 
 
-def _run_chunk(designs: DesignBatch, index: np.ndarray, q2_0: np.ndarray,
-               dyn: _BatchDynamics, dt: float, t_max: float, out: dict[str, np.ndarray],
-               scalar_tail: int) -> None:
-    """Integrate the designs ``index`` in lock-step; write their results into ``out``.
+class _Stance:
+    """The working arrays of the designs in stance (one entry per design)."""
 
-    Designs that finish in a step are parked with their step's start and end states; the
-    take-off events of all parked designs are then located in one vectorized pass."""
-    coeffs, g, c_to, q2_to = dyn.coeffs, dyn.g, dyn.c_to, dyn.q2_to
-    mass = coeffs.mass
-    kern = _RatioKernel(designs, index)
-    q2_0_by_design = dict(zip(index.tolist(), q2_0.tolist(), strict=True))
+    FIELDS = ("c", "v", "d1c", "d1v", "k", "w", "index", "start", "q2_0")
 
-    # Start checks: nothing is integrated for designs that cannot start.
-    c = np.cos(0.5 * q2_0)
-    _, _, k, w, force = dyn.rates(kern, c, np.zeros_like(c))
-    start_bad = q2_0 >= q2_to
-    ratio_bad = ~start_bad & ~(k > 0.0)
-    static_bad = ~start_bad & ~ratio_bad & ~(force > mass * g)
-    for mask, code in ((start_bad, FAIL_START), (ratio_bad, FAIL_RATIO),
-                       (static_bad, FAIL_STATIC_LOAD)):
-        gi = index[mask]
-        out["status"][gi] = code
-        out["q2_takeoff"][gi] = q2_0[mask]
-    live = ~(start_bad | ratio_bad | static_bad)
-    kern, index, c = kern.subset(live), index[live], c[live]
-    v = np.zeros_like(c)
-    d1c, d1v, k, w, _ = dyn.rates(kern, c, v)
-    parked: list[tuple[np.ndarray, ...]] = []
-    # Finished designs are parked at once but dropped from the arrays only when they make up
-    # COMPACT_FRACTION of them (until then they ride along, masked out by `alive`): copying
-    # every array on every step some design finishes costs more than the wasted arithmetic.
-    alive = np.ones(index.size, dtype=bool)
-    n_alive, n_dead = index.size, 0
+    def __init__(self, kern: _RatioKernel, **arrays: np.ndarray) -> None:
+        self.kern = kern
+        for name in self.FIELDS:
+            setattr(self, name, arrays[name])
+        self.alive = np.ones(self.index.size, dtype=bool)
+
+    def take(self, rows: np.ndarray) -> _Stance:
+        return _Stance(self.kern.subset(rows),
+                       **{name: getattr(self, name)[rows] for name in self.FIELDS})
+
+    def extend(self, other: _Stance) -> _Stance:
+        kern = _RatioKernel(None)
+        kern.fixed = self.kern.fixed
+        if kern.fixed:
+            kern.k = np.concatenate((self.kern.k, other.kern.k))
+        else:
+            kern.consts = tuple(np.concatenate(pair)
+                                for pair in zip(self.kern.consts, other.kern.consts,
+                                                strict=True))
+        return _Stance(kern, **{name: np.concatenate((getattr(self, name), getattr(other, name)))
+                                for name in self.FIELDS})
+
+
+def _run_stream(designs: DesignBatch, q2_0: np.ndarray, dyn: _BatchDynamics, dt: float,
+                t_max: float, out: dict[str, np.ndarray], width: int, scalar_tail: int,
+                progress: Callable[[int], Any] | None) -> None:
+    """Integrate all designs in lock-step, at most ``width`` at a time, and write ``out``.
+
+    The ODE is autonomous, so designs need not start together: whenever the finished ones
+    are dropped from the working arrays, designs that have not started yet take their places
+    (each keeps its own start step), and the arrays stay full until the queue is empty.
+    Finished designs are parked with their step's start and end states; their take-off
+    events are located in one vectorized pass at the end."""
+    n = len(designs)
     n_steps = math.ceil(t_max / dt - 1e-9)
+    queue = 0  # designs [queue, n) have not started
+    parked: list[tuple[np.ndarray, ...]] = []
+    reported = 0
+
+    def admit(count: int, step: int) -> _Stance | None:
+        """Start checks for the next `count` queued designs; the live ones, starting now."""
+        nonlocal queue
+        index = np.arange(queue, min(n, queue + count))
+        queue = index[-1] + 1 if index.size else queue
+        q0 = q2_0[index]
+        kern = _RatioKernel(designs, index)
+        c = np.cos(0.5 * q0)
+        d1c, d1v, k, w, force = dyn.rates(kern, c, np.zeros_like(c))
+        start_bad = q0 >= dyn.q2_to
+        ratio_bad = ~start_bad & ~(k > 0.0)
+        static_bad = ~start_bad & ~ratio_bad & ~(force > dyn.coeffs.mass * dyn.g)
+        for mask, code in ((start_bad, FAIL_START), (ratio_bad, FAIL_RATIO),
+                           (static_bad, FAIL_STATIC_LOAD)):
+            out["status"][index[mask]] = code
+            out["q2_takeoff"][index[mask]] = q0[mask]
+        live = np.flatnonzero(~(start_bad | ratio_bad | static_bad))
+        if live.size == 0:
+            return None
+        return _Stance(kern.subset(live), c=c[live], v=np.zeros(live.size), d1c=d1c[live],
+                       d1v=d1v[live], k=k[live], w=w[live], index=index[live],
+                       start=np.full(live.size, step), q2_0=q0[live])
+
+    st = None
+    while st is None and queue < n:
+        st = admit(width, 0)
+    if st is None:
+        if progress is not None:
+            progress(n)
+        return
+    n_alive, n_dead = st.index.size, 0
+    next_timeout = _next_timeout(st, n_steps)
     step = 0
-    for step in range(1, n_steps + 1):
-        if n_alive <= scalar_tail:
-            rows = np.flatnonzero(alive)
-            q0_left = np.array([q2_0_by_design[i] for i in index[rows].tolist()])
-            _finish_scalar(designs, index[rows], q0_left, c[rows], v[rows], step - 1, dyn, dt,
-                           t_max, out)
-            n_alive = 0
+    while True:
+        if queue >= n and n_alive <= scalar_tail:
+            rows = np.flatnonzero(st.alive)
+            _finish_scalar(designs, st.index[rows], st.q2_0[rows], st.c[rows], st.v[rows],
+                           step - st.start[rows], dyn, dt, t_max, out)
             break
-        c_b, v_b = dyn.rk4(kern, c, v, d1c, d1v, dt)
-        b_c, b_v, k_b, w_b, force_b = dyn.rates(kern, c_b, v_b)
+        step += 1
+        c_b, v_b = dyn.rk4(st.kern, st.c, st.v, st.d1c, st.d1v, dt)
+        b_c, b_v, k_b, w_b, force_b = dyn.rates(st.kern, c_b, v_b)
         # F = 0 covers both the motor at its zero-torque speed and k <= 0 (F is clipped at 0).
-        event = (c_b >= c_to) | (force_b <= 0.0)
+        event = (c_b >= dyn.c_to) | (force_b <= 0.0)
         done = event | ~(v_b > 0.0)  # take-off, stall or NaN
-        done &= alive
+        done &= st.alive
         if done.any():
             rows = np.flatnonzero(done)
-            t_a = np.full(rows.size, (step - 1) * dt)
-            parked.append((*(x[rows] for x in (index, event, c, v, d1c, d1v, k, w, c_b, v_b,
-                                                k_b, w_b)), t_a))
-            alive[rows] = False
+            t_a = (step - 1 - st.start[rows]) * dt
+            parked.append((*(x[rows] for x in (st.index, event, st.c, st.v, st.d1c, st.d1v,
+                                                st.k, st.w, c_b, v_b, k_b, w_b)), t_a))
+            st.alive[rows] = False
             n_alive -= rows.size
             n_dead += rows.size
-        c, v, d1c, d1v, k, w = c_b, v_b, b_c, b_v, k_b, w_b
-        if n_dead > COMPACT_FRACTION * alive.size:
-            keep = np.flatnonzero(alive)
-            kern, index = kern.subset(keep), index[keep]
-            c, v, d1c, d1v, k, w = (x[keep] for x in (c, v, d1c, d1v, k, w))
-            alive = np.ones(keep.size, dtype=bool)
+        st.c, st.v, st.d1c, st.d1v, st.k, st.w = c_b, v_b, b_c, b_v, k_b, w_b
+        if step >= next_timeout:  # the earliest-started design still in stance hits t_max
+            rows = np.flatnonzero(st.alive & (st.start <= step - n_steps))
+            _record_timeouts(out, st.index[rows], st.c[rows], st.v[rows], st.q2_0[rows],
+                             n_steps * dt)
+            st.alive[rows] = False
+            n_alive -= rows.size
+            n_dead += rows.size
+            next_timeout = _next_timeout(st, n_steps)
+        if n_alive == 0 and queue >= n:
+            break
+        if n_dead > COMPACT_FRACTION * st.index.size or n_alive == 0:
+            st = st.take(np.flatnonzero(st.alive))
             n_dead = 0
-    if n_alive:
-        rows = np.flatnonzero(alive)
-        c, v, index = c[rows], v[rows], index[rows]
-        q2_now = -2.0 * np.arccos(np.minimum(c, 1.0))
-        finite = np.isfinite(q2_now) & np.isfinite(v)
-        gi = index[finite]
-        out["status"][gi] = FAIL_TIMEOUT
-        out["t_takeoff"][gi] = step * dt
-        out["q2_takeoff"][gi] = q2_now[finite]
-        out["com_velocity_takeoff"][gi] = v[finite]
-        out["status"][index[~finite]] = FAIL_NUMERICS
-        out["q2_takeoff"][index[~finite]] = 0.0
+            while queue < n and st.index.size < width:
+                fresh = admit(width - st.index.size, step)
+                if fresh is not None:
+                    st = st.extend(fresh)
+            n_alive = st.index.size
+            next_timeout = _next_timeout(st, n_steps)
+            if progress is not None:
+                progress(queue - reported)
+                reported = queue
+            if n_alive == 0:
+                break
+    if progress is not None and n > reported:
+        progress(n - reported)
     if parked:
         columns = [np.concatenate(col) for col in zip(*parked, strict=True)]
-        _finish_parked(dyn, designs, dt, out, *columns)
+        _finish_parked(dyn, designs, q2_0, dt, out, *columns)
+
+
+def _next_timeout(st: _Stance, n_steps: int) -> int:
+    """The step at which the earliest-started design still in stance reaches t_max."""
+    starts = st.start[st.alive]
+    return int(starts.min()) + n_steps if starts.size else 2**62
+
+
+def _record_timeouts(out: dict[str, np.ndarray], index: np.ndarray, c: np.ndarray,
+                     v: np.ndarray, q2_0: np.ndarray, t: float) -> None:
+    q2_now = -2.0 * np.arccos(np.minimum(c, 1.0))
+    finite = np.isfinite(q2_now) & np.isfinite(v)
+    out["status"][index] = np.where(finite, FAIL_TIMEOUT, FAIL_NUMERICS)
+    out["t_takeoff"][index] = t
+    out["q2_takeoff"][index] = np.where(finite, q2_now, q2_0)
+    out["com_velocity_takeoff"][index] = np.where(finite, v, 0.0)
 
 
 def _finish_scalar(designs: DesignBatch, index: np.ndarray, q2_0: np.ndarray, c: np.ndarray,
-                   v: np.ndarray, steps_done: int, dyn: _BatchDynamics, dt: float,
+                   v: np.ndarray, steps_done: np.ndarray, dyn: _BatchDynamics, dt: float,
                    t_max: float, out: dict[str, np.ndarray]) -> None:
-    """Finish the last few designs of a chunk with the scalar loop (same equations and step):
+    """Finish the last few designs in stance with the scalar loop (same equations and step):
     below ~SCALAR_TAIL designs numpy's per-call overhead costs more than plain Python."""
     coeffs, envelope = dyn.coeffs, dyn.envelope
     y_straight = coeffs.height_c(1.0)
@@ -930,7 +994,8 @@ def _finish_scalar(designs: DesignBatch, index: np.ndarray, q2_0: np.ndarray, c:
         res = _integrate_scalar(_reference_geometry(designs.params(int(i)), coeffs),
                                 coeffs.height_c, envelope.torque, envelope.omega_zero,
                                 coeffs.mass, y_straight, float(q2_0[j]), dt, t_max, dyn.q2_to,
-                                dyn.g, False, resume=(float(c[j]), float(v[j]), steps_done))
+                                dyn.g, False,
+                                resume=(float(c[j]), float(v[j]), int(steps_done[j])))
         out["status"][i] = res.status
         out["t_takeoff"][i] = res.t_takeoff
         out["q2_takeoff"][i] = res.q2_takeoff
@@ -940,7 +1005,7 @@ def _finish_scalar(designs: DesignBatch, index: np.ndarray, q2_0: np.ndarray, c:
         out["can_jump"][i] = res.can_jump
 
 
-def _finish_parked(dyn: _BatchDynamics, designs: DesignBatch, dt: float,
+def _finish_parked(dyn: _BatchDynamics, designs: DesignBatch, q2_0: np.ndarray, dt: float,
                    out: dict[str, np.ndarray], index: np.ndarray, event: np.ndarray,
                    c: np.ndarray, v: np.ndarray, d1c: np.ndarray, d1v: np.ndarray,
                    k: np.ndarray, w: np.ndarray, c_b: np.ndarray, v_b: np.ndarray,
@@ -963,7 +1028,7 @@ def _finish_parked(dyn: _BatchDynamics, designs: DesignBatch, dt: float,
     took_off = finite & event
     stalled = finite & ~event  # v_b <= 0
     if bad.any():
-        record(bad, FAIL_NUMERICS, t[bad], np.zeros(int(bad.sum())), np.zeros(int(bad.sum())))
+        record(bad, FAIL_NUMERICS, t[bad], q2_0[index[bad]], np.zeros(int(bad.sum())))
     if stalled.any():
         record(stalled, FAIL_STALLED, t[stalled] + dt,
                -2.0 * np.arccos(np.minimum(c_b[stalled], 1.0)), v_b[stalled])
@@ -990,8 +1055,8 @@ def _finish_parked(dyn: _BatchDynamics, designs: DesignBatch, dt: float,
     flies = ok & (h_jump > 0.0)
     status = np.where(ok, np.where(flies, status, FAIL_NO_FLIGHT), FAIL_NUMERICS)
     t_a = t[took_off]
-    record(took_off, status, np.where(ok, t_a + h_e, t_a), np.where(ok, q2_e, 0.0),
-           np.where(ok, v_e, 0.0))
+    record(took_off, status, np.where(ok, t_a + h_e, t_a),
+           np.where(ok, q2_e, q2_0[index[took_off]]), np.where(ok, v_e, 0.0))
     gi = index[took_off]
     out["w_takeoff"][gi] = np.where(flies, w_to, 0.0)
     out["height"][gi] = np.where(flies, h_jump, 0.0)

@@ -34,6 +34,7 @@ from evrr_msgs_py.runtime import (
     run_node,
 )
 from evrr_msgs_py.stamps import time_from_ns
+from rclpy.serialization import deserialize_message
 
 from evrr_msgs_py import topics
 
@@ -41,7 +42,7 @@ from ..platform_params import MODEL_PARAM_SPECS, PREFIX, build_platform
 from ..recording.mcap_bag import BagWriterError, McapBagWriter
 from ..recording.recorder import (
     BagRecorder,
-    FixedLayoutSerializer,
+    CdrTemplate,
     recording_qos,
     serialize_for_bag,
 )
@@ -54,6 +55,9 @@ DIAG_NAME = "evrr/monitor"
 # subscription to ourselves loses the first samples of the best-effort topics (Fast DDS) and
 # costs a callback each.
 OWN_OUTPUTS = (topics.KNEE_STATE, topics.JOINT_POWER, topics.COM_VELOCITY, topics.JUMP_REPORT)
+# The inputs are taken raw once: the bytes go to the bag and are then decoded for the
+# computation, so every recorded motor state has its knee state and vice versa.
+INPUTS = (topics.MOTOR_STATE, topics.CURRENT_COMMAND, topics.JUMP_PHASE)
 
 MONITOR_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec("record", True, "record every /evrr topic and /diagnostics to a bag"),
@@ -116,22 +120,22 @@ class MonitorNode(EvrrNode):
             topics.JUMP_REPORT.msg_type, topics.JUMP_REPORT.name, topics.JUMP_REPORT.qos)
         self._diag_pub = self.create_publisher(
             topics.DIAGNOSTICS.msg_type, topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.qos)
-        # Messages updated in place each sample (cheaper than building new ones at 1 kHz).
-        self._knee_msg = KneeState(0, 0.0, 0.0, 0.0).to_msg()
-        self._power_msg = JointPower(0.0).to_msg()
-        self._com_msg = ComVelocity(0, 0.0).to_msg()
-        self._cdr = {spec.name: FixedLayoutSerializer(m) for spec, m in (
-            (topics.KNEE_STATE, self._knee_msg), (topics.JOINT_POWER, self._power_msg),
-            (topics.COM_VELOCITY, self._com_msg))}
+        # The 1 kHz outputs as CDR bytes patched from templates: published raw and written to
+        # the bag as the same bytes (a fraction of the cost of message objects).
+        self._knee_cdr = CdrTemplate(lambda st, v: KneeState(st, *v).to_msg(), 3)
+        self._power_cdr = CdrTemplate(lambda st, v: JointPower(v[0]).to_msg(), 1,
+                                      stamped=False)
+        self._com_cdr = CdrTemplate(lambda st, v: ComVelocity(st, v[0]).to_msg(), 1)
 
         # The contract QoS with a deeper history: a busy moment must not cost samples.
         depth = int(values["subscription_depth"])
-        self.create_subscription(topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name,
-                                 self._on_motor_state, recording_qos(topics.MOTOR_STATE.qos, depth))
-        self.create_subscription(topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name,
-                                 self._on_command, recording_qos(topics.CURRENT_COMMAND.qos, depth))
-        self.create_subscription(topics.JUMP_PHASE.msg_type, topics.JUMP_PHASE.name,
-                                 self._on_phase, recording_qos(topics.JUMP_PHASE.qos, depth))
+        handlers = {topics.MOTOR_STATE.name: self._on_motor_state,
+                    topics.CURRENT_COMMAND.name: self._on_command,
+                    topics.JUMP_PHASE.name: self._on_phase}
+        for spec in INPUTS:
+            self.create_subscription(spec.msg_type, spec.name,
+                                     _RawInput(self, spec, handlers[spec.name]),
+                                     recording_qos(spec.qos, depth), raw=True)
         self.create_timer(float(values["diagnostics_period"]), self._publish_diagnostics)
         self.get_logger().info(
             f"monitoring {topics.MOTOR_STATE.name}; K_T={platform.kt:.5g} N m/A, "
@@ -155,7 +159,7 @@ class MonitorNode(EvrrNode):
             writer.open()
         except BagWriterError as exc:
             raise ConfigurationError(f"node '{NODE_NAME}': parameter 'bag_dir': {exc}") from exc
-        own = {t.name for t in OWN_OUTPUTS}
+        own = {t.name for t in OWN_OUTPUTS + INPUTS}
         others = [t for t in topics.ALL_TOPICS if t.name not in own]
         return BagRecorder(self, writer, others, depth_floor=int(values["subscription_depth"]),
                            message_info=values["executor"] != "events")
@@ -175,29 +179,22 @@ class MonitorNode(EvrrNode):
             return
         sample = self.model.sample(state.stamp_ns, state.motor_angle, state.motor_speed,
                                    state.iq_actual)
-        self._publish_sample(sample, msg.header.stamp)
+        self._publish_sample(sample)
         self.builder.add_sample(sample)
 
-    def _publish_sample(self, s: KneeSample, stamp) -> None:
-        k = self._knee_msg
-        k.header.stamp = stamp
-        k.position[0] = s.q2
-        k.velocity[0] = s.omega_j
-        k.effort[0] = s.tau_j
-        self._knee_pub.publish(k)
-        self._power_msg.data = s.power
-        self._power_pub.publish(self._power_msg)
-        c = self._com_msg
-        c.header.stamp = stamp
-        c.twist.linear.z = s.com_velocity
-        self._com_pub.publish(c)
+    def _publish_sample(self, s: KneeSample) -> None:
+        knee = self._knee_cdr(s.stamp_ns, (s.q2, s.omega_j, s.tau_j))
+        power = self._power_cdr(0, (s.power,))
+        com = self._com_cdr(s.stamp_ns, (s.com_velocity,))
+        self._knee_pub.publish(knee)
+        self._power_pub.publish(power)
+        self._com_pub.publish(com)
         rec = self.recorder
         if rec is not None:
             now = time.time_ns()
-            cdr = self._cdr
-            rec.record(topics.KNEE_STATE, cdr[topics.KNEE_STATE.name](k), now)
-            rec.record(topics.JOINT_POWER, cdr[topics.JOINT_POWER.name](self._power_msg), now)
-            rec.record(topics.COM_VELOCITY, cdr[topics.COM_VELOCITY.name](c), now)
+            rec.record(topics.KNEE_STATE, knee, now)
+            rec.record(topics.JOINT_POWER, power, now)
+            rec.record(topics.COM_VELOCITY, com, now)
 
     def _on_command(self, msg) -> None:
         try:
@@ -289,6 +286,28 @@ class MonitorNode(EvrrNode):
             self.get_logger().info(
                 f"bag closed: {summary.bag_dir.resolve()} ({summary.message_count} messages: "
                 f"{counts}; dropped {summary.dropped})")
+
+
+class _RawInput:
+    """Raw callback of an input topic: record the bytes, decode, hand the message on."""
+
+    def __init__(self, node: MonitorNode, spec, handler) -> None:
+        self.node = node
+        self.spec = spec
+        self.handler = handler
+        self.msg_type = spec.msg_type
+
+    def __call__(self, data: bytes) -> None:
+        rec = self.node.recorder
+        if rec is not None:
+            rec.record(self.spec, data)
+        try:
+            msg = deserialize_message(data, self.msg_type)
+        except Exception as exc:  # not CDR of the contract type: count it, keep running
+            self.node.bad_samples += 1
+            self.node._warn(f"{self.spec.name}: undecodable message ({exc})")
+            return
+        self.handler(msg)
 
 
 def _override_value(argv: Sequence[str], name: str, default: Any) -> Any:

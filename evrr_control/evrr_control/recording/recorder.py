@@ -10,6 +10,7 @@ The callbacks only hand bytes to the writer's queue; the disk is the writer thre
 
 from __future__ import annotations
 
+import struct
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -30,16 +31,51 @@ def serialize_for_bag(msg) -> bytes:
     return exact_cdr(serialize_message(msg), type_name_of(type(msg)))
 
 
-class FixedLayoutSerializer:
-    """serialize_message cut to the exact CDR size, for a message type whose instances all
-    have one size (fixed strings and array lengths, e.g. the monitor's 1 kHz outputs):
-    a few microseconds instead of serialize_for_bag's re-encoding."""
+class CdrTemplate:
+    """Exact CDR bytes of a fixed-layout message (fixed strings and array lengths) whose stamp
+    and float64 fields change from sample to sample, made by patching those fields into bytes
+    serialized once: ~1 us, against ~18 us for serialize_message and ~14 us for publishing a
+    message object (publishing the bytes raw takes ~4 us). For the monitor's 1 kHz outputs.
 
-    def __init__(self, template) -> None:
-        self.size = len(serialize_for_bag(template))
+    build(stamp_ns, values) must return the rclpy message; the field offsets are found by
+    serializing sentinel values and checked against a second, independent serialization.
+    """
 
-    def __call__(self, msg) -> bytes:
-        return serialize_message(msg)[: self.size]
+    _SEC, _NSEC = 1_234_567_890, 987_654_321
+
+    def __init__(self, build, n_values: int, stamped: bool = True) -> None:
+        self._build = build
+        sentinels = [1234.5678125 + 1001.0 * i for i in range(n_values)]
+        stamp = self._SEC * 1_000_000_000 + self._NSEC if stamped else 0
+        data = serialize_for_bag(build(stamp, sentinels))
+        if data[1] != 1:
+            raise ValueError("CdrTemplate needs little-endian CDR")
+        self._template = data
+        self._stamp_offsets = ((_unique_offset(data, struct.pack("<i", self._SEC)),
+                                _unique_offset(data, struct.pack("<I", self._NSEC)))
+                               if stamped else None)
+        self._offsets = [_unique_offset(data, struct.pack("<d", v)) for v in sentinels]
+        probe_stamp = 1_700_000_123_456_789_012 if stamped else 0
+        probe = [-0.1 * (i + 1) for i in range(n_values)]
+        if self(probe_stamp, probe) != serialize_for_bag(build(probe_stamp, probe)):
+            raise ValueError("message layout is not fixed: CdrTemplate cannot be used")
+
+    def __call__(self, stamp_ns: int, values) -> bytes:
+        buf = bytearray(self._template)
+        if self._stamp_offsets is not None:
+            sec, nsec = divmod(stamp_ns, 1_000_000_000)
+            struct.pack_into("<i", buf, self._stamp_offsets[0], sec)
+            struct.pack_into("<I", buf, self._stamp_offsets[1], nsec)
+        for off, v in zip(self._offsets, values, strict=True):
+            struct.pack_into("<d", buf, off, v)
+        return bytes(buf)
+
+
+def _unique_offset(data: bytes, needle: bytes) -> int:
+    first = data.find(needle)
+    if first < 0 or data.find(needle, first + 1) >= 0:
+        raise ValueError("CdrTemplate: sentinel not found exactly once")
+    return first
 
 
 def recording_qos(contract: QoSProfile, depth_floor: int = DEFAULT_DEPTH_FLOOR) -> QoSProfile:
@@ -147,12 +183,14 @@ class BagRecorder:
             tally.queued += 1
 
     def record(self, spec: TopicSpec, data: bytes, log_time_ns: int | None = None) -> bool:
-        """Write a message that did not come through a subscription (e.g. at shutdown)."""
+        """Write a message that did not come through the recorder's own subscriptions (the
+        node's inputs and outputs); the topic's channel carries the offered QoS as seen in
+        the graph (the contract QoS for our own publications)."""
         if self._closed is not None:
             return False
         if not self.writer.has_topic(spec.name):
             self.writer.add_topic(BagTopic(spec.name, type_name_of(spec.msg_type),
-                                           (qos_to_dict(spec.qos),)))
+                                           tuple(self._offered_qos(spec))))
             handler = self._topics.get(spec.name)
             if handler is not None:
                 handler.announced = True
