@@ -32,6 +32,8 @@ simulation:               # the paper's simplified explosive-jump model (model/t
   t_max_s: 1.0            # no take-off by then: "cannot jump"
   takeoff_angle_rad: -0.05  # end of the extension (the platform's straight hard stop)
   gravity_m_s2: 9.81
+  screening_dtype: float32  # grid screened in single precision (~2x faster, H within ~2e-5 m),
+                            # best candidates re-simulated in float64; float64: all in double
 
 refine:                   # local refinement from the best grid design of each type and angle
   enabled: true           # EVRR-K: bounded Nelder-Mead on (r, S0, delta_theta); FRR-K: bounded k

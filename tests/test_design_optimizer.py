@@ -85,6 +85,7 @@ BAD_STUDIES = [
     ({"refine": {"enabled": "yes"}}, "refine.enabled", "true or false"),
     ({"evrr": {"delta_theta_deg": {"min": -3, "max": 120, "step": 1}}},
      "evrr.delta_theta_deg.max", "<= 90"),
+    ({"simulation": {"screening_dtype": "float16"}}, "simulation.screening_dtype", "float32"),
 ]
 
 
@@ -232,3 +233,17 @@ def test_improvement_is_relative_height_gain():
     assert improvement(outcome(0.6), outcome(0.5)) == pytest.approx(20.0)
     assert improvement(outcome(0.6), outcome(0.0, ok=False)) is None
     assert np.isclose(improvement(outcome(0.4), outcome(0.5)), -20.0)
+
+
+def test_single_precision_screening_finds_the_double_precision_grid_optimum():
+    data = study_with(evrr={"r_mm": {"min": 25, "max": 75, "step": 5},
+                            "S0_mm": {"min": 100, "max": 250, "step": 25},
+                            "delta_theta_deg": {"min": -3, "max": 3, "step": 1}},
+                      refine={"enabled": False})
+    single = run_study(parse_study(data, "a.yaml"))
+    data["simulation"]["screening_dtype"] = "float64"
+    double = run_study(parse_study(data, "b.yaml"))
+    for a, b in zip(single.angles, double.angles, strict=True):
+        assert a.evrr_grid.params == b.evrr_grid.params
+        assert a.frr_grid.params == b.frr_grid.params
+        assert a.evrr_grid.height == pytest.approx(b.evrr_grid.height, abs=1e-12)

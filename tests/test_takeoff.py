@@ -129,6 +129,23 @@ def test_tabulated_motor_envelope_agrees_across_implementations():
         _assert_same(batch, 0, ref)
 
 
+def test_single_precision_batch_is_within_a_hundredth_of_a_millimetre():
+    """dtype=float32 (the optimizer's screening pass): same outcomes, heights within 1e-4 m."""
+    rng = np.random.default_rng(13)
+    n = 2000
+    designs = DesignBatch.ball_screw(rng.uniform(0.025, 0.075, n), rng.uniform(0.1, 0.25, n),
+                                     0.01, rng.uniform(-0.0524, 0.0524, n))
+    q2_0 = rng.choice(ANGLES, n)
+    double = simulate_jump_batch(designs, LEG, MOTOR, q2_0, dt=5e-4)
+    single = simulate_jump_batch(designs, LEG, MOTOR, q2_0, dt=5e-4, dtype=np.float32)
+    assert np.mean(single["status"] == double["status"]) > 0.995
+    same = single["status"] == double["status"]
+    assert np.max(np.abs(single["height"] - double["height"])[same]) < 1e-4
+    assert np.all(np.isfinite(single["height"]))
+    with pytest.raises(ModelParameterError, match="dtype"):
+        simulate_jump_batch(designs, LEG, MOTOR, q2_0, dtype=np.int32)
+
+
 # ------------------------------------------------------------------ closed forms vs the model
 @settings(max_examples=50, deadline=None)
 @given(design=ball_screws, q2=st.floats(-3.1, -0.01))

@@ -68,8 +68,10 @@ class Operator(Node):
 
     def pipeline_up(self) -> bool:
         """Driver streaming, controller latched its phase, monitor publishing."""
+        # Subscribers of the state stream: the controller, the monitor's recorder and us.
         return (self.motor_states > 0 and self.phase is not None
-                and self.count_publishers(topics.KNEE_STATE.name) > 0)
+                and self.count_publishers(topics.KNEE_STATE.name) > 0
+                and self.count_subscribers(topics.MOTOR_STATE.name) >= 3)
 
     def _on_phase(self, msg) -> None:
         t = PhaseTransition.from_msg(msg)
@@ -194,6 +196,9 @@ def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
         return 1
     if not alive():
         return 1
+    # Graph discovery can precede endpoint matching by a moment: let the matches settle so
+    # the bag holds the run from its first command.
+    time.sleep(0.5)
     print("[evrr_jump] positioning", flush=True)
     op.send(JumpCommandKind.POSITION)
     if not op.wait_for(lambda: op.phase in (JumpPhase.READY, JumpPhase.FAULT) or not alive(),

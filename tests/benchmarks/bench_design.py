@@ -4,8 +4,9 @@ python -m tests.benchmarks.bench_design [--out results/bench_design.json]
     [--study config/design_study_fullscale.yaml] [--reference-designs 150]
     [--repeat 3] [--seed 0]
 
-1. Throughput, both in this run on the same designs: simulate_jump_batch over the study's
-   whole EVRR-K grid at every initial angle (33201 designs for the full-scale study) against
+1. Throughput, all in this run on the same designs: simulate_jump_batch (float64, its
+   default, and float32, the optimizer's screening precision) over the study's whole EVRR-K
+   grid at every initial angle (33201 designs for the full-scale study) against
    simulate_jump_scalar_reference (plain Python floats + math) on a random sample of those
    designs.  Rates are designs per CPU second of this process, best of --repeat interleaved
    runs (the machine is shared; wall rates are reported too).  The sample's batch and
@@ -63,42 +64,49 @@ def bench_throughput(study, n_ref: int, seed: int, repeat: int) -> dict:
     sample = rng.choice(len(designs), size=min(n_ref, len(designs)), replace=False)
     sample_params = [designs.params(int(i)) for i in sample]
 
-    def batch_run():
-        return simulate_jump_batch(designs, study.leg, study.motor, q2_0, **kw)
+    def batch_run(dtype):
+        return lambda: simulate_jump_batch(designs, study.leg, study.motor, q2_0, dtype=dtype,
+                                           **kw)
 
     def reference_run():
         return [simulate_jump_scalar_reference(p, study.leg, study.motor, float(q2_0[i]), **kw)
                 for p, i in zip(sample_params, sample, strict=True)]
 
-    # interleaved, so that both see the same machine load
-    b_runs, r_runs = [], []
-    batch = refs = None
+    # interleaved, so that all three see the same machine load
+    runs: dict[str, list] = {"float64": [], "float32": [], "reference": []}
+    results: dict[str, object] = {}
     for _ in range(repeat):
-        batch, *_, b = _timed(batch_run)
-        refs, *_, r = _timed(reference_run)
-        b_runs += b
-        r_runs += r
-    b_wall, b_cpu = min(x[0] for x in b_runs), min(x[1] for x in b_runs)
-    r_wall, r_cpu = min(x[0] for x in r_runs), min(x[1] for x in r_runs)
-    diff = max(abs(r.height - batch["height"][i]) for r, i in zip(refs, sample, strict=True))
-    same_status = all(r.status == batch["status"][i] for r, i in zip(refs, sample, strict=True))
+        for name, fn in (("float64", batch_run(np.float64)), ("float32", batch_run(np.float32)),
+                         ("reference", reference_run)):
+            results[name], *_, r = _timed(fn)
+            runs[name] += r
+    best = {k: (min(x[0] for x in v), min(x[1] for x in v)) for k, v in runs.items()}
+    refs = results["reference"]
     n, m = len(designs), len(sample)
-    batch_rate, ref_rate = n / b_cpu, m / r_cpu
-    return {
+    ref_rate_cpu, ref_rate_wall = m / best["reference"][1], m / best["reference"][0]
+    doc = {
         "designs": n, "dt_s": study.dt, "repeats": repeat,
-        "batch": {"designs": n, "wall_s": b_wall, "cpu_s": b_cpu,
-                  "designs_per_cpu_s": batch_rate, "designs_per_wall_s": n / b_wall,
-                  "runs_wall_cpu_s": b_runs},
-        "reference": {"designs": m, "wall_s": r_wall, "cpu_s": r_cpu,
-                      "designs_per_cpu_s": ref_rate, "designs_per_wall_s": m / r_wall,
-                      "runs_wall_cpu_s": r_runs,
+        "reference": {"designs": m, "wall_s": best["reference"][0],
+                      "cpu_s": best["reference"][1], "designs_per_cpu_s": ref_rate_cpu,
+                      "designs_per_wall_s": ref_rate_wall, "runs_wall_cpu_s": runs["reference"],
                       "sample": "uniform random sample of the same designs (seeded)"},
-        "ratio_cpu": batch_rate / ref_rate,
-        "ratio_wall": (n / b_wall) / (m / r_wall),
         "target_ratio": TARGET_RATIO,
-        "meets_ratio_target": bool(batch_rate / ref_rate >= TARGET_RATIO),
-        "check": {"max_abs_height_difference_m": diff, "same_status": same_status},
     }
+    for name in ("float64", "float32"):
+        batch = results[name]
+        wall, cpu = best[name]
+        diff = max(abs(r.height - batch["height"][i]) for r, i in zip(refs, sample, strict=True))
+        doc[f"batch_{name}"] = {
+            "designs": n, "wall_s": wall, "cpu_s": cpu, "designs_per_cpu_s": n / cpu,
+            "designs_per_wall_s": n / wall, "runs_wall_cpu_s": runs[name],
+            "ratio_cpu": (n / cpu) / ref_rate_cpu, "ratio_wall": (n / wall) / ref_rate_wall,
+            "meets_ratio_target": bool((n / cpu) / ref_rate_cpu >= TARGET_RATIO),
+            "check_vs_reference": {
+                "max_abs_height_difference_m": diff,
+                "same_status": all(r.status == batch["status"][i]
+                                   for r, i in zip(refs, sample, strict=True))},
+        }
+    return doc
 
 
 def bench_study(study) -> dict:
@@ -110,9 +118,10 @@ def bench_study(study) -> dict:
                        "delta_theta_deg": study.delta_theta.step / DEG, "k": study.k.step},
         "grid_designs": result.grid_designs,
         "method": ("every grid design of both types at every initial angle simulated by "
-                   "simulate_jump_batch at the study's resolution (no coarse pass), then a "
-                   "bounded Nelder-Mead (EVRR-K) / bounded scalar search (FRR-K) from the "
-                   "best grid design"),
+                   "simulate_jump_batch at the study's resolution (no coarse pass; "
+                   f"screening precision {study.screening_dtype}, the best candidates "
+                   "re-simulated in float64), then a bounded Nelder-Mead (EVRR-K) / bounded "
+                   "scalar search (FRR-K) from the best grid design, in float64"),
         "refinement_evaluations": {f"{a.q2_0:.4f}": {"EVRR-K": a.evrr.evaluations,
                                                      "FRR-K": a.frr.evaluations}
                                    for a in result.angles},
@@ -139,16 +148,22 @@ def main(argv: list[str] | None = None) -> int:
                     "python": platform.python_version(), "numpy": np.__version__,
                     "load_average_1m": os.getloadavg()[0]},
         "throughput": throughput, "full_study": full,
-        "notes": ("Rates per CPU second of this process (shared 2-core machine); the batch "
-                  "hands the last <= 32 designs of each chunk to the same scalar loop as the "
-                  "reference (numpy per-call overhead would dominate there)."),
+        "notes": ("Rates per CPU second of this process, best of the interleaved repeats "
+                  "(shared 2-core machine, other processes running). The batch hands its last "
+                  "<= 32 designs in stance to the same scalar loop as the reference (numpy "
+                  "per-call overhead would dominate there). float64 is simulate_jump_batch's "
+                  "default; the optimizer screens its grid in float32 and re-simulates the "
+                  "candidates in float64."),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
     t = throughput
-    print(f"batch {t['batch']['designs_per_cpu_s']:.0f} designs/CPU-s, reference "
-          f"{t['reference']['designs_per_cpu_s']:.1f} designs/CPU-s: ratio "
-          f"{t['ratio_cpu']:.1f}x (wall {t['ratio_wall']:.1f}x, target >= {TARGET_RATIO:g}x)")
+    for name in ("float64", "float32"):
+        b = t[f"batch_{name}"]
+        print(f"batch ({name}) {b['designs_per_cpu_s']:.0f} designs/CPU-s vs reference "
+              f"{t['reference']['designs_per_cpu_s']:.1f}: ratio {b['ratio_cpu']:.1f}x "
+              f"(wall {b['ratio_wall']:.1f}x; target >= {TARGET_RATIO:g}x), max |dH| vs "
+              f"reference {b['check_vs_reference']['max_abs_height_difference_m']:.1e} m")
     print(f"full study: {full['wall_s']:.1f} s wall (target < {TARGET_STUDY_S:g} s), "
           f"{full['grid_designs']} grid designs")
     print(f"written: {args.out}")

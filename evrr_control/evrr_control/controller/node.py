@@ -32,6 +32,7 @@ from evrr_msgs_py.drive import (
 from evrr_msgs_py.jump import JumpCommand, JumpPhase, PhaseTransition
 from evrr_msgs_py.params import declare_parameters
 from evrr_msgs_py.runtime import EXECUTORS, EvrrNode, run_node
+from evrr_msgs_py.stamps import NS_PER_S
 from evrr_msgs_py.topics import (
     CURRENT_COMMAND,
     DRIVE_REQUEST,
@@ -60,6 +61,8 @@ class JumpControllerNode(EvrrNode):
         self._cmd_pub = self._publisher(CURRENT_COMMAND)
         self._phase_pub = self._publisher(JUMP_PHASE)
         self._request_pub = self._publisher(DRIVE_REQUEST)
+        # One outgoing command message, refilled per state (no per-cycle message build).
+        self._cmd_msg = CurrentCommand(0, 0.0).to_msg()
         self._last_rx = time.monotonic()
         self._bad_states = 0
         self._subscribe(MOTOR_STATE, self._on_motor_state)
@@ -92,7 +95,10 @@ class JumpControllerNode(EvrrNode):
             return
         self._last_rx = time.monotonic()
         out = self.machine.step(state)
-        self._cmd_pub.publish(CurrentCommand(state.stamp_ns, out.iq_command).to_msg())
+        msg = self._cmd_msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(state.stamp_ns, NS_PER_S)
+        msg.effort[0] = out.iq_command
+        self._cmd_pub.publish(msg)
         self._publish_effects(out)
 
     def _on_drive_status(self, msg) -> None:

@@ -5,6 +5,9 @@ initial angle of a study.
 1. Grid: every grid design of both types at every initial angle, simulated together by
    model.takeoff.simulate_jump_batch (explosive control, the paper's simplified model).  For a
    fixed leg, H = W_takeoff / (M g) - y_CoM,s, so maximizing H is maximizing W_takeoff.
+   With simulation.screening_dtype = float32 (the default) the grid is screened in single
+   precision (about twice as fast, heights within ~2e-5 m) and the best candidates are then
+   simulated again in float64; every reported number is float64.
 2. Refinement (optional): from the best grid design, a bounded Nelder-Mead on (r, S0,
    delta_theta) measured in grid steps (EVRR-K), a bounded scalar search on k over the two
    neighbouring grid cells (FRR-K).  The refined design is kept only if it is higher than the
@@ -31,6 +34,8 @@ from .study import DesignStudy, GridRange
 
 EVRR = "EVRR-K"
 FRR = "FRR-K"
+SCREEN_MARGIN = 1e-4  # m: float32 screening heights are within ~2e-5 m of float64
+SCREEN_MIN = 8  # designs re-simulated in float64 after a float32 screening, at least
 
 
 @dataclass
@@ -94,11 +99,13 @@ class Simulator:
         self.calls = 0
 
     def run(self, designs: DesignBatch, q2_0: np.ndarray | float,
-            progress: Callable[[int], object] | None = None) -> dict[str, np.ndarray]:
+            progress: Callable[[int], object] | None = None,
+            dtype: type = np.float64) -> dict[str, np.ndarray]:
         s = self.study
         self.calls += len(designs)
         return simulate_jump_batch(designs, s.leg, s.motor, q2_0, dt=s.dt, t_max=s.t_max,
-                                   q2_takeoff=s.q2_takeoff, g=s.g, progress=progress)
+                                   q2_takeoff=s.q2_takeoff, g=s.g, progress=progress,
+                                   dtype=dtype)
 
     def height(self, design: BallScrewParams | FixedRatioParams, q2_0: float) -> float:
         res = self.run(DesignBatch.from_params([design]), q2_0)
@@ -122,24 +129,38 @@ def _tile(designs: DesignBatch, n: int) -> DesignBatch:
 
 
 def _outcome(kind: str, q2_0: float, designs: DesignBatch, res: dict[str, np.ndarray],
-             offset: int, n: int, study: DesignStudy, stage: str) -> tuple[DesignOutcome,
-                                                                             dict[str, int]]:
-    """The best of res[offset: offset + n] and the cannot-jump reasons of that slice."""
+             offset: int, n: int, study: DesignStudy, sim: Simulator,
+             screened: bool) -> tuple[DesignOutcome, dict[str, int]]:
+    """The best of res[offset: offset + n] and the cannot-jump reasons of that slice.
+
+    After a float32 screening pass the candidates within SCREEN_MARGIN of the best screened
+    height (at least SCREEN_MIN designs) are simulated again in float64, and the best of those
+    is the grid's optimum; its reported numbers are the float64 ones."""
     sl = slice(offset, offset + n)
     heights = np.where(res["can_jump"][sl], res["height"][sl], -np.inf)
     failures = Counter(status_reason(int(s)) for s, ok in
                        zip(res["status"][sl], res["can_jump"][sl], strict=True) if not ok)
     if not np.isfinite(heights).any():
         reason = failures.most_common(1)[0][0] if failures else "no designs"
-        return DesignOutcome(kind, q2_0, False, None, 0.0, 0.0, 0.0, q2_0, reason, stage,
+        return DesignOutcome(kind, q2_0, False, None, 0.0, 0.0, 0.0, q2_0, reason, "grid",
                              evaluations=n), dict(failures)
-    i = int(np.argmax(heights))
-    j = offset + i
+    if screened:
+        order = np.argsort(heights)[::-1]
+        n_cand = max(SCREEN_MIN, int(np.sum(heights >= heights[order[0]] - SCREEN_MARGIN)))
+        cand = order[:n_cand][np.isfinite(heights[order[:n_cand]])]
+        sub = DesignBatch(designs.kind, *(getattr(designs, a)[cand]
+                                          for a in ("r", "S0", "Q", "delta_theta", "k")))
+        exact = sim.run(sub, q2_0)
+        best = int(np.argmax(np.where(exact["can_jump"], exact["height"], -np.inf)))
+        i, res, j = int(cand[best]), exact, best
+    else:
+        i = int(np.argmax(heights))
+        j = offset + i
     params = designs.params(i)
     out = DesignOutcome(kind, q2_0, True, params, float(res["height"][j]),
                         float(res["w_takeoff"][j]), float(res["t_takeoff"][j]),
                         float(res["q2_takeoff"][j]), status_reason(int(res["status"][j])),
-                        stage, at_bounds(params, study), evaluations=n)
+                        "grid", at_bounds(params, study), evaluations=n)
     return out, dict(failures)
 
 
@@ -248,6 +269,7 @@ def run_study(study: DesignStudy, *, refine: bool | None = None, progress: bool 
     angles = np.asarray(study.initial_angles)
     n_a = angles.size
     grids = {EVRR: evrr_grid(study), FRR: frr_grid(study)}
+    screened = study.screening_dtype == "float32"
     results: dict[str, dict[str, np.ndarray]] = {}
     for kind, designs in grids.items():
         n = len(designs)
@@ -255,7 +277,8 @@ def run_study(study: DesignStudy, *, refine: bool | None = None, progress: bool 
         q2_0 = np.repeat(angles, n)
         with tqdm(total=n * n_a, desc=f"{kind} grid", unit="design", disable=not progress,
                   leave=False) as bar:
-            results[kind] = sim.run(all_designs, q2_0, progress=bar.update)
+            results[kind] = sim.run(all_designs, q2_0, progress=bar.update,
+                                    dtype=np.float32 if screened else np.float64)
     t_grid = time.perf_counter()
 
     do_refine = study.refine if refine is None else refine
@@ -267,7 +290,8 @@ def run_study(study: DesignStudy, *, refine: bool | None = None, progress: bool 
             cannot: dict[str, dict[str, int]] = {}
             for kind, designs in grids.items():
                 out[kind], cannot[kind] = _outcome(kind, float(q2_0), designs, results[kind],
-                                                   a * len(designs), len(designs), study, "grid")
+                                                   a * len(designs), len(designs), study, sim,
+                                                   screened)
             evrr, frr = out[EVRR], out[FRR]
             if do_refine and evrr.can_jump:
                 evrr = refine_evrr(sim, study, evrr)

@@ -111,7 +111,7 @@ def study_to_dict(s: DesignStudy) -> dict[str, Any]:
         "r_m": rng(s.r, "mm", MM), "S0_m": rng(s.S0, "mm", MM),
         "delta_theta_rad": rng(s.delta_theta, "deg", DEG), "k": rng(s.k, "1", 1.0),
         "simulation": {"dt_s": s.dt, "t_max_s": s.t_max, "takeoff_angle_rad": s.q2_takeoff,
-                       "gravity_m_s2": s.g},
+                       "gravity_m_s2": s.g, "screening_dtype": s.screening_dtype},
         "refine": {"enabled": s.refine, "max_evaluations": s.max_evaluations},
     }
 

@@ -12,7 +12,8 @@ evrr_model.md §8):
     initial_angles_rad: [-2.6180, -2.2689, -1.9199]
     evrr: {r_mm: RANGE, S0_mm: RANGE, delta_theta_deg: RANGE}
     frr: {k: RANGE}
-    simulation: {dt_s: 5.0e-4, t_max_s: 1.0, takeoff_angle_rad: -0.05, gravity_m_s2: 9.81}
+    simulation: {dt_s: 5.0e-4, t_max_s: 1.0, takeoff_angle_rad: -0.05, gravity_m_s2: 9.81,
+                 screening_dtype: float32}
     refine: {enabled: true, max_evaluations: 200}
 
 RANGE = {min: a, max: b, step: s}: the grid a, a + s, ... up to b (b included when it falls on
@@ -48,7 +49,8 @@ STUDY_KEYS = ("name", "leg", "motor", "screw_lead_mm", "initial_angles_rad", "ev
 EVRR_KEYS = ("r_mm", "S0_mm", "delta_theta_deg")
 FRR_KEYS = ("k",)
 RESOLUTION_KEYS = EVRR_KEYS + FRR_KEYS
-SIMULATION_KEYS = ("dt_s", "t_max_s", "takeoff_angle_rad", "gravity_m_s2")
+SIMULATION_KEYS = ("dt_s", "t_max_s", "takeoff_angle_rad", "gravity_m_s2", "screening_dtype")
+SCREENING_DTYPES = ("float32", "float64")
 REFINE_KEYS = ("enabled", "max_evaluations")
 
 
@@ -96,6 +98,7 @@ class DesignStudy:
     g: float = STANDARD_GRAVITY
     refine: bool = True
     max_evaluations: int = 200
+    screening_dtype: str = "float32"  # grid screening precision; results are float64
     source: str = ""
 
     @property
@@ -187,6 +190,10 @@ def parse_study(data: Any, source: str = "<study>") -> DesignStudy:
         raise StudyError("simulation.takeoff_angle_rad", q2_to, "in (-pi, 0) rad", source)
     if not g > 0.0:
         raise StudyError("simulation.gravity_m_s2", g, "> 0", source)
+    screening = sim.get("screening_dtype", "float32")
+    if screening not in SCREENING_DTYPES:
+        raise StudyError("simulation.screening_dtype", screening,
+                         "one of: " + ", ".join(SCREENING_DTYPES), source)
 
     angles = top["initial_angles_rad"]
     if not isinstance(angles, list) or not angles:
@@ -225,7 +232,7 @@ def parse_study(data: Any, source: str = "<study>") -> DesignStudy:
     study = DesignStudy(name=name, leg=leg, motor=motor, screw_lead=lead * MM,
                         initial_angles=tuple(q2_0), r=r, S0=s0, delta_theta=dth, k=k, dt=dt,
                         t_max=t_max, q2_takeoff=q2_to, g=g, refine=enabled,
-                        max_evaluations=max_eval, source=source)
+                        max_evaluations=max_eval, screening_dtype=screening, source=source)
     _check_grid_size(study)
     return study
 

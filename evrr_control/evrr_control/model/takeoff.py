@@ -67,6 +67,7 @@ from .params import (
 )
 
 STANDARD_GRAVITY = 9.81
+FLOAT64 = np.dtype(np.float64)
 DEFAULT_TAKEOFF_ANGLE = -0.05  # rad; = PlantParams.q2_max, the extension hard stop
 
 # Outcome codes (JumpResult.status and the batch's "status" array).
@@ -236,12 +237,19 @@ class MotorEnvelope:
     (V - ke |w|)/R), 0 from no-load on; or the datasheet table, linear, 0 beyond its end."""
 
     def __init__(self, params: MotorParams) -> None:
-        model = MotorModel(params)  # validates the envelope, resolves R and ke
+        # Plain Python (the reference uses it): R and ke resolved as motor.MotorModel does.
         self.tau_peak = float(params.tau_peak)
         self.p_peak = float(params.p_peak)
+        kt = params.kt
+        ke = params.bus_voltage / params.omega_no_load
+        if params.phase_resistance is None:
+            i_knee = params.p_peak / (kt * params.omega_high_loss)
+            resistance = (params.bus_voltage - ke * params.omega_high_loss) / i_knee
+        else:
+            resistance = float(params.phase_resistance)
         # Voltage limit kt (V - ke |w|) / R = slope_tau (omega_no_load - |w|), ke = V/omega_no_load,
         # written so that it is exactly 0 at no-load.
-        self.slope_tau = model.kt * model.back_emf_constant / model.phase_resistance
+        self.slope_tau = kt * ke / resistance
         self.omega_no_load = float(params.omega_no_load)
         self.omega_zero = zero_torque_speed(params)
         self.table: tuple[list[float], list[float]] | None = None
@@ -494,7 +502,10 @@ def simulate_jump_scalar_reference(design: BallScrewParams | FixedRatioParams,
                                    dt: float = 1e-4, t_max: float = 1.0,
                                    q2_takeoff: float = DEFAULT_TAKEOFF_ANGLE,
                                    g: float = STANDARD_GRAVITY) -> JumpResult:
-    """The same equations with plain Python floats and ``math`` only (benchmark baseline)."""
+    """The same equations with plain Python floats and ``math`` only (benchmark baseline).
+
+    The motor envelope is taken as valid (MotorParams checks its fields; simulate_jump and
+    simulate_jump_batch also check monotonicity through MotorModel)."""
     check_settings(dt, t_max, q2_takeoff, g)
     q2_0 = check_knee_angle("q2_0", q2_0)
     coeffs = LegCoefficients(leg)
@@ -627,13 +638,14 @@ def _check_array(name: str, arr: np.ndarray, allowed: str,
 class _RatioKernel:
     """Per-design constants of BallScrewRatio (or the fixed k) for array evaluation."""
 
-    def __init__(self, designs: DesignBatch | None, index: np.ndarray | None = None) -> None:
+    def __init__(self, designs: DesignBatch | None, index: np.ndarray | None = None,
+                 dtype: np.dtype = FLOAT64) -> None:
         if designs is None:  # filled by subset()
             return
         sel = slice(None) if index is None else index
         self.fixed = designs.kind == FIXED_RATIO
         if self.fixed:
-            self.k = designs.k[sel]
+            self.k = designs.k[sel].astype(dtype)
             return
         r, s0, dth = designs.r[sel], designs.S0[sel], designs.delta_theta[sel]
         big_r = s0 + r
@@ -642,8 +654,9 @@ class _RatioKernel:
         # sin(theta) = 2 sd c^2 - sd + 2 cd sn c;  cos(theta) = -(2 cd c^2 - cd - 2 sd sn c)
         b = 2.0 * r * big_r
         # separate contiguous arrays (a row of a 2-D array indexed by columns is strided)
-        self.consts = (gain * 2.0 * sd, gain * sd, gain * 2.0 * cd,
-                       big_r * big_r + r * r - b * cd, 2.0 * b * cd, 2.0 * b * sd)
+        self.consts = tuple(x.astype(dtype) for x in (
+            gain * 2.0 * sd, gain * sd, gain * 2.0 * cd, big_r * big_r + r * r - b * cd,
+            2.0 * b * cd, 2.0 * b * sd))
 
     def ratio(self, c: np.ndarray, cc: np.ndarray, sn: np.ndarray) -> np.ndarray:
         """k at c = cos(q2/2), cc = c^2, sn = -sin(q2/2)."""
@@ -677,31 +690,43 @@ def simulate_jump_batch(designs: DesignBatch | Sequence[BallScrewParams | FixedR
                         leg: Leg | LegParams, motor: MotorModel | MotorParams,
                         q2_0: ArrayLike, dt: float = 1e-4, t_max: float = 1.0,
                         q2_takeoff: float = DEFAULT_TAKEOFF_ANGLE,
-                        g: float = STANDARD_GRAVITY, chunk_size: int = 8192,
+                        g: float = STANDARD_GRAVITY, chunk_size: int = 16384,
                         progress: Callable[[int], Any] | None = None,
-                        scalar_tail: int = SCALAR_TAIL) -> dict[str, np.ndarray]:
+                        scalar_tail: int = SCALAR_TAIL,
+                        dtype: type | np.dtype = np.float64) -> dict[str, np.ndarray]:
     """simulateJump for many designs at once (numpy, lock-step RK4, finished designs dropped).
 
     q2_0: one initial angle for all designs or one per design.  Returns arrays (one entry per
     design): w_takeoff, height, t_takeoff, q2_takeoff, com_velocity_takeoff (float), can_jump
-    (bool), status (int, see STATUS_REASONS).  ``progress(n)`` is called whenever another
-    n designs have started (for a progress bar).  At most ``chunk_size`` designs are integrated at a
-    time (about the fastest width on a 2 MB L2 cache); finished designs leave the working
-    arrays and queued ones take their places (the ODE is autonomous, so each design keeps its
-    own clock).  Once no design is queued and no more than ``scalar_tail`` are still in stance,
-    the scalar loop finishes them: numpy's per-call overhead (~70 us per step) would then cost
-    more than plain Python (~4 us per design-step).  scalar_tail=0: numpy to the end.
+    (bool), status (int, see STATUS_REASONS).  ``progress(n)`` is called whenever another n
+    designs have started (for a progress bar).  At most ``chunk_size`` designs are integrated
+    at a time (about the fastest width measured on this 2-core machine); finished designs
+    leave the working arrays and queued ones take their places (the ODE is autonomous, so
+    each design keeps its own clock).  Once no design is queued and no more than
+    ``scalar_tail`` are still in stance, the scalar loop finishes them: numpy's per-call
+    overhead (~70 us per step) would then cost more than plain Python (~4 us per design-step).
+    scalar_tail=0: numpy to the end.
+
+    dtype=np.float32 integrates in single precision: about 3x faster (the arrays are half the
+    memory traffic), heights within ~1e-5 m of float64 (tests/test_takeoff.py); for screening
+    many designs, with the final designs re-simulated in float64 (design.optimize does so).
     """
     check_settings(dt, t_max, q2_takeoff, g)
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
         raise ModelParameterError("chunk_size", chunk_size, "an integer >= 1")
     if isinstance(scalar_tail, bool) or not isinstance(scalar_tail, int) or scalar_tail < 0:
         raise ModelParameterError("scalar_tail", scalar_tail, "an integer >= 0")
+    try:
+        dtype = np.dtype(dtype)
+    except TypeError:
+        raise ModelParameterError("dtype", dtype, "float32 or float64") from None
+    if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ModelParameterError("dtype", str(dtype), "float32 or float64")
     leg_p = leg.params if isinstance(leg, Leg) else leg
-    motor_p = motor.params if isinstance(motor, MotorModel) else motor
+    motor_p = _as_motor(motor).params  # MotorModel validates the envelope (monotone)
     if not isinstance(designs, DesignBatch):
         return _batch_mixed(list(designs), leg_p, motor_p, q2_0, dt, t_max, q2_takeoff, g,
-                            chunk_size, progress, scalar_tail)
+                            chunk_size, progress, scalar_tail, dtype)
     n = len(designs)
     q0 = np.broadcast_to(np.asarray(q2_0, dtype=float), (n,)).copy()
     outside = np.nonzero(~((q0 >= -math.pi) & (q0 <= 0.0)))[0]
@@ -709,7 +734,7 @@ def simulate_jump_batch(designs: DesignBatch | Sequence[BallScrewParams | FixedR
         i = int(outside[0])
         raise ModelParameterError(f"q2_0[{i}]", float(q0[i]), "in [-3.14159, 0]")
     out = _empty_results(n)
-    dyn = _BatchDynamics(LegCoefficients(leg_p), MotorEnvelope(motor_p), q2_takeoff, g)
+    dyn = _BatchDynamics(LegCoefficients(leg_p), MotorEnvelope(motor_p), q2_takeoff, g, dtype)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         _run_stream(designs, q0, dyn, dt, t_max, out, chunk_size, scalar_tail, progress)
     return out
@@ -727,7 +752,7 @@ def _batch_mixed(designs: list[BallScrewParams | FixedRatioParams], leg: LegPara
                  motor: MotorParams, q2_0: ArrayLike, dt: float, t_max: float,
                  q2_takeoff: float, g: float, chunk_size: int,
                  progress: Callable[[int], Any] | None,
-                 scalar_tail: int) -> dict[str, np.ndarray]:
+                 scalar_tail: int, dtype: np.dtype) -> dict[str, np.ndarray]:
     for i, d in enumerate(designs):
         if not isinstance(d, BallScrewParams | FixedRatioParams):
             raise ModelParameterError(f"designs[{i}]", type(d).__name__,
@@ -740,7 +765,7 @@ def _batch_mixed(designs: list[BallScrewParams | FixedRatioParams], leg: LegPara
         if idx.size:
             part = simulate_jump_batch(DesignBatch.from_params([designs[i] for i in idx]), leg,
                                        motor, q0[idx], dt, t_max, q2_takeoff, g, chunk_size,
-                                       progress, scalar_tail)
+                                       progress, scalar_tail, dtype)
             for key, arr in part.items():
                 out[key][idx] = arr
     return out
@@ -750,8 +775,9 @@ class _BatchDynamics:
     """The stance ODE for many designs (numpy): _integrate_scalar's rates/rk4/margin."""
 
     def __init__(self, coeffs: LegCoefficients, envelope: MotorEnvelope, q2_to: float,
-                 g: float) -> None:
+                 g: float, dtype: np.dtype = FLOAT64) -> None:
         self.coeffs, self.envelope, self.q2_to, self.g = coeffs, envelope, q2_to, g
+        self.dtype = dtype
         self.c_to = math.cos(0.5 * q2_to)
         self.angle_scale = 2.0 / math.sin(-0.5 * q2_to)
         self.inv_m = 1.0 / coeffs.mass
@@ -767,7 +793,7 @@ class _BatchDynamics:
         k = kern.ratio(cq, cc, sn)
         kj = np.multiply(k, inv_j, out=inv_j)
         w = kj * v
-        force = self.envelope.torque_array(w)
+        force = self.envelope.torque_array(w).astype(w.dtype, copy=False)
         force *= kj
         np.maximum(force, 0.0, out=force)
         dv = force * self.inv_m
@@ -887,8 +913,8 @@ def _run_stream(designs: DesignBatch, q2_0: np.ndarray, dyn: _BatchDynamics, dt:
         index = np.arange(queue, min(n, queue + count))
         queue = index[-1] + 1 if index.size else queue
         q0 = q2_0[index]
-        kern = _RatioKernel(designs, index)
-        c = np.cos(0.5 * q0)
+        kern = _RatioKernel(designs, index, dyn.dtype)
+        c = np.cos(0.5 * q0).astype(dyn.dtype)
         d1c, d1v, k, w, force = dyn.rates(kern, c, np.zeros_like(c))
         start_bad = q0 >= dyn.q2_to
         ratio_bad = ~start_bad & ~(k > 0.0)
@@ -900,7 +926,8 @@ def _run_stream(designs: DesignBatch, q2_0: np.ndarray, dyn: _BatchDynamics, dt:
         live = np.flatnonzero(~(start_bad | ratio_bad | static_bad))
         if live.size == 0:
             return None
-        return _Stance(kern.subset(live), c=c[live], v=np.zeros(live.size), d1c=d1c[live],
+        return _Stance(kern.subset(live), c=c[live], v=np.zeros(live.size, dyn.dtype),
+                       d1c=d1c[live],
                        d1v=d1v[live], k=k[live], w=w[live], index=index[live],
                        start=np.full(live.size, step), q2_0=q0[live])
 
@@ -1034,12 +1061,12 @@ def _finish_parked(dyn: _BatchDynamics, designs: DesignBatch, q2_0: np.ndarray, 
                -2.0 * np.arccos(np.minimum(c_b[stalled], 1.0)), v_b[stalled])
     if not took_off.any():
         return
-    sub = _RatioKernel(designs, index[took_off])
+    sub = _RatioKernel(designs, index[took_off], c.dtype)
     ca, va, da_c, da_v = c[took_off], v[took_off], d1c[took_off], d1v[took_off]
     g_a = dyn.margins(ca, w[took_off], k[took_off]).min(axis=0)
     m_b = dyn.margins(c_b[took_off], w_b[took_off], k_b[took_off])
     crossed = m_b.min(axis=0) <= 0.0  # else: a table envelope hit zero torque below omega_zero
-    h_e = np.full(ca.shape, dt)
+    h_e = np.full(ca.shape, dt, dtype=ca.dtype)
     status = np.full(ca.shape, TAKEOFF_MOTOR_SPEED, dtype=np.int64)
     if crossed.any():
         h_e[crossed], status[crossed] = dyn.locate(
