@@ -34,6 +34,7 @@ setup(
             "elmo_emulator = evrr_drivers.canopen_backend.emulator_cli:main",
             "evrr_launch = evrr_drivers.launcher:main",
             "evrr_jump = evrr_drivers.jump_cli:main",
+            "jump_pipeline = evrr_drivers.composed:main",
         ],
     },
 )

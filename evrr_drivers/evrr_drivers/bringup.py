@@ -22,16 +22,21 @@ class NodeSpec:
     executable: str
     name: str
     params_files: tuple[Path, ...]
-    overrides: dict[str, str] = field(default_factory=dict)
+    # {node name: {parameter: value}}; a process hosting composed nodes has several.
+    overrides: dict[str, dict[str, str]] = field(default_factory=dict)
+    composed: bool = False  # several nodes in one process: no __node remap
 
     def ros_args(self) -> list[str]:
-        args = ["--ros-args", "-r", f"__node:={self.name}"]
+        args = ["--ros-args"]
+        if not self.composed:
+            args += ["-r", f"__node:={self.name}"]
         for f in self.params_files:
             args += ["--params-file", str(f)]
         # '-p node:name:=v' lands in this node's own key, applied after the files' sections;
         # a bare '-p name:=v' would go to '/**' and lose to the node's params-file section.
-        for key, value in self.overrides.items():
-            args += ["-p", f"{self.name}:{key}:={value}"]
+        for node, params in self.overrides.items():
+            for key, value in params.items():
+                args += ["-p", f"{node}:{key}:={value}"]
         return args
 
 
@@ -51,27 +56,43 @@ def config_dir() -> Path:
         return Path(sys.prefix) / "share" / PACKAGE / "config"
 
 
+PIPELINE_FORMS = ("composed", "processes")
+
+
 def jump_pipeline(
     config: Path | None = None,
     backend: str = "sim",
     bag_dir: Path | None = None,
     extra: dict[str, dict[str, str]] | None = None,
+    form: str = "composed",
 ) -> list[NodeSpec]:
-    """driver_node (the 1 kHz clock), jump_controller, monitor (recorder), in start order."""
+    """The monitor (recorder) first, then the driver (the 1 kHz clock) and the controller:
+    composed in one process (jump_pipeline: the controller stepped in the driver's cycle, no
+    DDS hop on the 1 kHz path) or as two processes (driver_node, jump_controller)."""
+    if form not in PIPELINE_FORMS:
+        raise ValueError(f"pipeline form {form!r} unknown; allowed: {', '.join(PIPELINE_FORMS)}")
     cfg = config or config_dir()
     shared = cfg / SHARED_PARAMS
     extra = extra or {}
-    monitor_overrides = dict(extra.get("monitor", {}))
+    monitor = dict(extra.get("monitor", {}))
     if bag_dir is not None:
-        monitor_overrides["bag_dir"] = str(bag_dir)
-    return [
-        NodeSpec("evrr_control", "monitor", "monitor", (shared, cfg / "monitor.yaml"),
-                 monitor_overrides),
-        NodeSpec(PACKAGE, "driver_node", "driver_node", (shared, cfg / "driver.yaml"),
-                 {"backend": backend, **extra.get("driver_node", {})}),
-        NodeSpec("evrr_control", "jump_controller", "jump_controller",
-                 (shared, cfg / "jump_controller.yaml"), dict(extra.get("jump_controller", {}))),
-    ]
+        monitor["bag_dir"] = str(bag_dir)
+    driver = {"backend": backend, **extra.get("driver_node", {})}
+    controller = dict(extra.get("jump_controller", {}))
+    specs = [NodeSpec("evrr_control", "monitor", "monitor", (shared, cfg / "monitor.yaml"),
+                      {"monitor": monitor})]
+    if form == "composed":
+        specs.append(NodeSpec(
+            PACKAGE, "jump_pipeline", "jump_pipeline",
+            (shared, cfg / "driver.yaml", cfg / "jump_controller.yaml"),
+            {"driver_node": driver, "jump_controller": controller}, composed=True))
+    else:
+        specs.append(NodeSpec(PACKAGE, "driver_node", "driver_node",
+                              (shared, cfg / "driver.yaml"), {"driver_node": driver}))
+        specs.append(NodeSpec("evrr_control", "jump_controller", "jump_controller",
+                              (shared, cfg / "jump_controller.yaml"),
+                              {"jump_controller": controller}))
+    return specs
 
 
 def resolve_executable(package: str, executable: str) -> str:

@@ -28,7 +28,7 @@ from evrr_msgs_py import (
     topics,
 )
 
-from .bringup import config_dir, jump_pipeline
+from .bringup import PIPELINE_FORMS, config_dir, jump_pipeline
 from .launcher import Launcher
 
 # evrr_model.md §7: what the paper measured on the 1-DOF platform.
@@ -45,8 +45,9 @@ TERMINAL = (JumpPhase.DONE, JumpPhase.FAULT)
 class Operator(Node):
     """Sends the jump commands and watches the phase and report topics."""
 
-    def __init__(self) -> None:
+    def __init__(self, state_subscribers: int) -> None:
         super().__init__("evrr_jump_operator")
+        self.state_subscribers = state_subscribers
         self.phases: list[PhaseTransition] = []
         self.report: JumpReport | None = None
         self.motor_states = 0
@@ -68,10 +69,11 @@ class Operator(Node):
 
     def pipeline_up(self) -> bool:
         """Driver streaming, controller latched its phase, monitor publishing."""
-        # Subscribers of the state stream: the controller, the monitor's recorder and us.
+        # Subscribers of the state stream: the monitor's recorder, us, and the controller
+        # when it runs as its own process.
         return (self.motor_states > 0 and self.phase is not None
                 and self.count_publishers(topics.KNEE_STATE.name) > 0
-                and self.count_subscribers(topics.MOTOR_STATE.name) >= 3)
+                and self.count_subscribers(topics.MOTOR_STATE.name) >= self.state_subscribers)
 
     def _on_phase(self, msg) -> None:
         t = PhaseTransition.from_msg(msg)
@@ -123,6 +125,9 @@ def format_report(report: JumpReport) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="evrr_jump", description=__doc__)
     parser.add_argument("--backend", choices=("sim", "canopen"), default="sim")
+    parser.add_argument("--pipeline", choices=PIPELINE_FORMS, default="composed",
+                        help="composed: controller stepped in the driver's 1 kHz cycle "
+                        "(default); processes: driver and controller as separate processes")
     parser.add_argument("--out-dir", type=Path, default=None,
                         help="run directory (default runs/<UTC time>)")
     parser.add_argument("--config-dir", type=Path, default=None)
@@ -143,12 +148,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: params file {cfg / name} missing", file=sys.stderr)
             return 2
 
-    launcher = Launcher(jump_pipeline(cfg, args.backend, bag_dir), log_dir=out_dir / "logs")
-    print(f"[evrr_jump] starting pipeline ({args.backend} backend), logs in {out_dir / 'logs'}",
-          flush=True)
+    launcher = Launcher(jump_pipeline(cfg, args.backend, bag_dir, form=args.pipeline),
+                        log_dir=out_dir / "logs")
+    print(f"[evrr_jump] starting pipeline ({args.pipeline}, {args.backend} backend), logs in "
+          f"{out_dir / 'logs'}", flush=True)
     launcher.start()
     rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    op = Operator()
+    op = Operator(state_subscribers=2 if args.pipeline == "composed" else 3)
     executor = SingleThreadedExecutor()
     executor.add_node(op)
     spinner = threading.Thread(target=executor.spin, daemon=True)

@@ -22,9 +22,9 @@ from typing import IO
 
 from evrr_msgs_py.ros_env import RosEnvironmentError, child_environment
 
-from .bringup import NodeSpec, config_dir, jump_pipeline, resolve_executable
+from .bringup import PIPELINE_FORMS, NodeSpec, config_dir, jump_pipeline, resolve_executable
 
-STOP_ORDER = ("jump_controller", "driver_node", "monitor")
+STOP_ORDER = ("jump_controller", "driver_node", "jump_pipeline", "monitor")
 
 
 @dataclass
@@ -96,13 +96,15 @@ def main(argv: list[str] | None = None) -> int:
         "(the same nodes and parameters files as jump.launch.py).",
     )
     parser.add_argument("--backend", choices=("sim", "canopen"), default="sim")
+    parser.add_argument("--pipeline", choices=PIPELINE_FORMS, default="composed",
+                        help="controller composed into the driver process, or separate processes")
     parser.add_argument("--config-dir", type=Path, default=None, help="params files directory")
     parser.add_argument("--bag-dir", type=Path, default=None, help="where the monitor records")
     parser.add_argument("--log-dir", type=Path, default=None, help="per-node log files")
     args = parser.parse_args(argv)
     try:
         launcher = Launcher(jump_pipeline(args.config_dir or config_dir(), args.backend,
-                                          args.bag_dir), log_dir=args.log_dir)
+                                          args.bag_dir, form=args.pipeline), log_dir=args.log_dir)
         launcher.start()
     except (RosEnvironmentError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)

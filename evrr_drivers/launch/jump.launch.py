@@ -13,14 +13,16 @@ from launch_ros.actions import Node
 def _nodes(context):
     backend = LaunchConfiguration("backend").perform(context)
     bag_dir = LaunchConfiguration("bag_dir").perform(context) or None
+    form = LaunchConfiguration("pipeline").perform(context)
     actions = []
-    for spec in jump_pipeline(backend=backend, bag_dir=bag_dir):
+    for spec in jump_pipeline(backend=backend, bag_dir=bag_dir, form=form):
+        overrides = {k: v for params in spec.overrides.values() for k, v in params.items()}
         actions.append(
             Node(
                 package=spec.package,
                 executable=spec.executable,
-                name=spec.name,
-                parameters=[str(p) for p in spec.params_files] + [spec.overrides],
+                name=None if spec.composed else spec.name,
+                parameters=[str(p) for p in spec.params_files] + [overrides],
                 output="screen",
                 additional_env={"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"},
             )
@@ -32,5 +34,7 @@ def generate_launch_description() -> LaunchDescription:
     return LaunchDescription([
         DeclareLaunchArgument("backend", default_value="sim", description="sim | canopen"),
         DeclareLaunchArgument("bag_dir", default_value="", description="monitor bag directory"),
+        DeclareLaunchArgument("pipeline", default_value="composed",
+                              description="composed | processes"),
         OpaqueFunction(function=_nodes),
     ])

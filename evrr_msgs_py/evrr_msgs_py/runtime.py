@@ -71,6 +71,15 @@ def run_node(
     executor: str = "single",
 ) -> int:
     """Run one node until SIGINT/SIGTERM or node.request_exit(); return the exit code."""
+    return run_nodes(lambda: [factory()], argv, executor)
+
+
+def run_nodes(
+    factory: Callable[[], list[EvrrNode]],
+    argv: Sequence[str] | None = None,
+    executor: str = "single",
+) -> int:
+    """Run nodes composed in one process on one executor (closed in reverse order)."""
     args = list(sys.argv if argv is None else argv)
     try:
         apply_network_defaults()
@@ -82,7 +91,7 @@ def run_node(
     except Exception as exc:  # rcl argument / params parsing errors
         return _fail(f"ROS initialisation failed: {exc}", EXIT_CONFIG_ERROR)
 
-    node: EvrrNode | None = None
+    nodes: list[EvrrNode] = []
     exec_: Executor | None = None
     code = EXIT_OK
     stop = threading.Event()
@@ -93,21 +102,26 @@ def run_node(
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
-            node = factory()
+            nodes = factory()
         except (ParameterConfigError, ConfigurationError) as exc:
             return _fail(str(exc), EXIT_CONFIG_ERROR)
         exec_ = make_executor(executor)
-        exec_.add_node(node)
-        while not stop.is_set() and not node.exit_requested.is_set() and rclpy.ok():
+        for node in nodes:
+            exec_.add_node(node)
+
+        def running() -> bool:
+            return not any(n.exit_requested.is_set() for n in nodes)
+
+        while not stop.is_set() and running() and rclpy.ok():
             exec_.spin_once(timeout_sec=0.05)
-        code = node.exit_code
+        code = max((n.exit_code for n in nodes), default=EXIT_OK)
     except Exception as exc:
         import traceback
 
         traceback.print_exc()
         code = _fail(f"{type(exc).__name__}: {exc}", EXIT_RUNTIME_ERROR)
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             try:
                 node.close()
             except Exception as exc:
@@ -116,7 +130,7 @@ def run_node(
         # The executor must stop before rclpy.shutdown(), or the process aborts at exit.
         if exec_ is not None:
             exec_.shutdown(timeout_sec=1.0)
-        if node is not None:
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
         for s, handler in previous.items():

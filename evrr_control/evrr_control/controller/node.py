@@ -17,6 +17,7 @@ Exit codes (evrr_msgs_py.runtime): 0 clean, 2 bad parameters (before anything is
 from __future__ import annotations
 
 import argparse
+import collections
 import sys
 import time
 from collections.abc import Sequence
@@ -44,13 +45,17 @@ from evrr_msgs_py.topics import (
 )
 
 from .config import NODE_NAME
-from .core import StepOutput
+from .core import StepOutput, make_cycle_hook
 from .factory import ALL_PARAM_SPECS, build_state_machine
 
 
 class JumpControllerNode(EvrrNode):
-    def __init__(self, name: str = NODE_NAME) -> None:
+    """composed=True: stepped by the driver's loop through cycle_hook() (no motor-state
+    subscription, no command publisher: the driver publishes the commands it applies)."""
+
+    def __init__(self, name: str = NODE_NAME, composed: bool = False) -> None:
         super().__init__(name)
+        self.composed = composed
         where = f"node '{self.get_fully_qualified_name()}'"
         # All validation first: a bad configuration raises before any topic exists.
         values = declare_parameters(self, ALL_PARAM_SPECS)
@@ -58,21 +63,27 @@ class JumpControllerNode(EvrrNode):
         cfg = self.machine.config
         log = self.get_logger()
 
-        self._cmd_pub = self._publisher(CURRENT_COMMAND)
+        self._cmd_pub = None if composed else self._publisher(CURRENT_COMMAND)
         self._phase_pub = self._publisher(JUMP_PHASE)
         self._request_pub = self._publisher(DRIVE_REQUEST)
         # One outgoing command message, refilled per state (no per-cycle message build).
         self._cmd_msg = CurrentCommand(0, 0.0).to_msg()
         self._last_rx = time.monotonic()
         self._bad_states = 0
-        self._subscribe(MOTOR_STATE, self._on_motor_state)
+        self._effects: collections.deque[StepOutput] = collections.deque()
+        if composed:
+            # The loop thread only enqueues; this timer publishes transitions and requests.
+            self.create_timer(0.002, self._drain_effects)
+        else:
+            self._subscribe(MOTOR_STATE, self._on_motor_state)
         self._subscribe(DRIVE_STATUS, self._on_drive_status)
         self._subscribe(JUMP_COMMAND, self._on_jump_command)
         # The driver has its own (faster) command watchdog; this one catches a dead state stream.
         self.create_timer(max(0.002, cfg.stale_state_s / 2.0), self._watchdog)
 
         self._publish_transition(PhaseTransition(JumpPhase.IDLE, JumpPhase.IDLE,
-                                                 "controller started", 0))
+                                                 "controller started",
+                                                 self.get_clock().now().nanoseconds))
         log.info(f"jump controller ready: q2_0 = {cfg.q2_0:g} rad, take-off detection at "
                  f"{cfg.q2_takeoff_detect:g} rad, iq_peak = {cfg.iq_peak:g} A, auto_start = "
                  f"{cfg.auto_start}")
@@ -100,6 +111,20 @@ class JumpControllerNode(EvrrNode):
         msg.effort[0] = out.iq_command
         self._cmd_pub.publish(msg)
         self._publish_effects(out)
+
+    def cycle_hook(self):
+        """The in-process hook for DriverNode(cycle_hook=...): state -> Iq command [A]."""
+
+        def on_output(_state, out: StepOutput) -> None:
+            self._last_rx = time.monotonic()
+            if out.transition is not None or out.drive_request is not None:
+                self._effects.append(out)
+
+        return make_cycle_hook(self.machine, on_output=on_output)
+
+    def _drain_effects(self) -> None:
+        while self._effects:
+            self._publish_effects(self._effects.popleft())
 
     def _on_drive_status(self, msg) -> None:
         try:

@@ -38,8 +38,9 @@ Three implementations of these equations, cross-checked by tests/test_takeoff.py
 - simulate_jump_scalar_reference: the same loop fed by closed-form primitives written with
   ``math`` only (no numpy): the benchmark baseline.
 - simulate_jump_batch: many designs in lock-step with numpy (what the optimizer uses); designs
-  leave the working arrays as they finish and queued designs take their places.
-All use the same fixed-step RK4; halving dt from 5e-4 s changes H by far less than 1 mm.
+  leave the working arrays as they finish and queued designs take their places; float64 by
+  default (agrees with the others to ~1e-14 m), float32 on request (screening, ~1e-5 m).
+All use the same fixed-step RK4; halving dt from 5e-4 s changes H by under 0.25 mm.
 """
 
 from __future__ import annotations

@@ -1,0 +1,48 @@
+"""jump_pipeline: driver_node and jump_controller composed in one process (ros2_control's
+form): the controller is stepped inside the driver's 1 kHz cycle through a cycle hook, so a
+command answers the state of cycle n at cycle n+1 without a DDS hop. Every topic is still
+published (the driver publishes the commands it applies) for the monitor and the recorder.
+
+    jump_pipeline [--executor single|events] --ros-args --params-file config/platform_1dof.yaml \\
+        --params-file config/driver.yaml --params-file config/jump_controller.yaml
+
+Each node reads its own params-file section (driver_node:, jump_controller:) and the shared
+'/**' model parameters, exactly as when they run as separate processes.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+from evrr_control.controller.node import JumpControllerNode
+from evrr_msgs_py.params import ParameterConfigError
+from evrr_msgs_py.runtime import EXIT_CONFIG_ERROR, EvrrNode, run_nodes
+
+from .driver_node import DriverNode, executor_choice
+
+
+def compose() -> list[EvrrNode]:
+    # The controller validates its configuration first: a bad one never enables anything.
+    controller = JumpControllerNode(composed=True)
+    try:
+        driver = DriverNode(cycle_hook=controller.cycle_hook())
+    except BaseException:
+        controller.destroy_node()
+        raise
+    # Closed in reverse order: the driver (zero current, disable) before the controller.
+    return [controller, driver]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv if argv is None else argv)
+    try:
+        executor = executor_choice(args)
+    except ParameterConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_CONFIG_ERROR
+    return run_nodes(compose, args, executor=executor)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
