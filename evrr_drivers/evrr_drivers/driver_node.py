@@ -15,8 +15,9 @@ Reactions (documented contract of the node):
   for watchdog_ms (measured on the loop's deadlines) -> the cycle that notices sends zero
   current, the next one quick-stops (drive.safe_stop), logged, DriveStatus safe_stop=true with
   the reason in `fault`, and /diagnostics.
-- NaN/inf command: command_nan_policy 'safe_stop' (default) -> the same safe stop at once;
-  'reject' -> dropped and counted, the previous command stays in force (the watchdog still runs).
+- NaN/inf command: command_nan_policy 'safe_stop' (default) -> the same safe stop (zero
+  current in the cycle that takes it, quick stop the next); 'reject' -> dropped and counted,
+  the previous command stays in force (the watchdog still runs).
 - |Iq command| > iq_limit_a: clamped to +-iq_limit_a, counted (`clamped` in /diagnostics) and
   warned at most once a second.
 - Drive fault (FAULT / FAULT_REACTION_ACTIVE): the same safe stop, the drive's error code and
@@ -36,6 +37,7 @@ commands are then ignored) and published on CURRENT_COMMAND for the recorder.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 import sys
 import time
@@ -152,6 +154,9 @@ SIM_PARAM_SPECS: list[ParamSpec] = [
               "velocity feedback: encoder (position differences) | plant", choices=("encoder", "plant")),
 ]
 
+# Read at start-up only, hence read-only: `ros2 param set` is refused instead of ignored.
+DRIVER_PARAM_SPECS = [dataclasses.replace(p, read_only=True) for p in DRIVER_PARAM_SPECS]
+SIM_PARAM_SPECS = [dataclasses.replace(p, read_only=True) for p in SIM_PARAM_SPECS]
 NODE_PARAM_SPECS: list[ParamSpec] = (
     DRIVER_PARAM_SPECS + SIM_PARAM_SPECS + list(CANOPEN_PARAM_SPECS)
 )
@@ -230,9 +235,10 @@ def _override_value(argv: Sequence[str], name: str, default: Any) -> Any:
     """A parameter's value as rcl/rclpy will resolve it from the command line, for the few
     settings needed before the node exists (the executor).
 
-    Model of rclpy 7.1 (checked against it): params-file sections and `-p` (which goes into the
-    '/**' section) are merged per section; the sections are applied in the order they first
-    appeared, so a node-specific section seen after '/**' beats `-p`.
+    Model of rclpy 7.1 (checked against it by tests/test_driver_node.py): params-file sections
+    and `-p` (into '/**', or into the node's section as `-p node:name:=value`) are merged per
+    section; the sections are applied in the order they first appeared, so a node-specific
+    section seen after '/**' beats a bare `-p`.
     """
     node_name = NODE_NAME
     for i, arg in enumerate(argv[:-1]):
@@ -251,7 +257,10 @@ def _override_value(argv: Sequence[str], name: str, default: Any) -> Any:
         elif ros_args and arg in ("-p", "--param") and i + 1 < len(argv):
             key, sep, text = argv[i + 1].partition(":=")
             if sep:
-                sections.setdefault("/**", {})[key] = yaml.safe_load(text)
+                # '-p name:=v' goes to '/**', '-p node:name:=v' to that node's section.
+                node, _, name_ = key.rpartition(":")
+                section = "/" + node.lstrip("/") if node else "/**"
+                sections.setdefault(section, {})[name_] = yaml.safe_load(text)
     value = default
     for key, params in sections.items():
         if key in ours or key.lstrip("/") in ours:
@@ -528,9 +537,6 @@ class DriverCycle:
         if self._publish_command is not None:
             self._publish_command(self._command_writer.fill(stamp_ns, iq))
 
-    def final_status(self) -> DriveStatus | None:
-        return self.status
-
 
 # ------------------------------------------------------------------------------ diagnostics
 def _kv(key: str, value: Any) -> KeyValue:
@@ -673,9 +679,11 @@ class DriverNode(EvrrNode):
             cycle_hook=cycle_hook,
         )
         self._malformed = 0
-        self.create_subscription(
-            topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name, self._on_command,
-            topics.CURRENT_COMMAND.qos)
+        if cycle_hook is None:
+            # With a hook the commands come from it (and we would only hear our own).
+            self.create_subscription(
+                topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name, self._on_command,
+                topics.CURRENT_COMMAND.qos)
         self.create_subscription(
             topics.DRIVE_REQUEST.msg_type, topics.DRIVE_REQUEST.name, self._on_request,
             topics.DRIVE_REQUEST.qos)

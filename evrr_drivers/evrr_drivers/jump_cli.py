@@ -51,6 +51,8 @@ class Operator(Node):
         self.phases: list[PhaseTransition] = []
         self.report: JumpReport | None = None
         self.motor_states = 0
+        self.knee_states = 0  # the monitor answers motor states: its recorder has the stream
+        self.commands = 0  # the controller answers motor states
         self.changed = threading.Condition()
         self.cmd_pub = self.create_publisher(
             topics.JUMP_COMMAND.msg_type, topics.JUMP_COMMAND.name, topics.JUMP_COMMAND.qos)
@@ -60,6 +62,10 @@ class Operator(Node):
                                  self._on_report, topics.JUMP_REPORT.qos)
         self.create_subscription(topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name,
                                  self._on_motor_state, topics.MOTOR_STATE.qos)
+        self.create_subscription(topics.KNEE_STATE.msg_type, topics.KNEE_STATE.name,
+                                 self._on_knee_state, topics.KNEE_STATE.qos)
+        self.create_subscription(topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name,
+                                 self._on_command, topics.CURRENT_COMMAND.qos)
 
     def _on_motor_state(self, _msg) -> None:
         self.motor_states += 1
@@ -67,12 +73,28 @@ class Operator(Node):
             with self.changed:
                 self.changed.notify_all()
 
+    def _on_knee_state(self, _msg) -> None:
+        self.knee_states += 1
+        if self.knee_states == 1:
+            with self.changed:
+                self.changed.notify_all()
+
+    def _on_command(self, _msg) -> None:
+        self.commands += 1
+        if self.commands == 1:
+            with self.changed:
+                self.changed.notify_all()
+
     def pipeline_up(self) -> bool:
-        """Driver streaming, controller latched its phase, monitor publishing."""
-        # Subscribers of the state stream: the monitor's recorder, us, and the controller
-        # when it runs as its own process.
+        """Driver streaming, controller latched its phase and answering states, monitor
+        computing (so recording) the state stream, our commands matched."""
+        # The graph (count_subscribers) shows an endpoint before it is matched; on a loaded
+        # machine the matching can take seconds, so also require data that has crossed: a
+        # knee state (the monitor has the motor states), a current command (the controller
+        # has them), and our jump-command publisher matched by controller and recorder.
         return (self.motor_states > 0 and self.phase is not None
-                and self.count_publishers(topics.KNEE_STATE.name) > 0
+                and self.knee_states > 0 and self.commands > 0
+                and self.cmd_pub.get_subscription_count() >= 2
                 and self.count_subscribers(topics.MOTOR_STATE.name) >= self.state_subscribers)
 
     def _on_phase(self, msg) -> None:
@@ -197,7 +219,8 @@ def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
     # monitor (recorder) publishes; only then does anything move.
     if not op.wait_for(lambda: op.pipeline_up() or not alive(), min(30.0, left())):
         print(f"error: the pipeline did not come up (motor states {op.motor_states}, phase "
-              f"{op.phase}, monitor {op.count_publishers(topics.KNEE_STATE.name) > 0})",
+              f"{op.phase}, knee states from the monitor {op.knee_states}, current commands "
+              f"{op.commands}, jump-command subscribers {op.cmd_pub.get_subscription_count()})",
               file=sys.stderr)
         return 1
     if not alive():

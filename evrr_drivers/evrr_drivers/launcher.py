@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import IO
 
 from evrr_msgs_py.ros_env import RosEnvironmentError, child_environment
+from evrr_msgs_py.runtime import EXIT_WITH_PARENT_VAR
 
 from .bringup import PIPELINE_FORMS, NodeSpec, config_dir, jump_pipeline, resolve_executable
 
@@ -40,6 +41,7 @@ class Launcher:
         self.specs = list(specs)
         self.log_dir = log_dir
         self.env = child_environment(domain_id=domain_id)
+        self.env[EXIT_WITH_PARENT_VAR] = "1"  # no node outlives a killed launcher
         self.echo = echo
         self.nodes: list[RunningNode] = []
         self._logs: list[IO[bytes]] = []

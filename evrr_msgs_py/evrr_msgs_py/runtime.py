@@ -7,6 +7,7 @@ Exit codes: 0 clean, 2 bad configuration (environment, params file, parameter ta
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -26,6 +27,21 @@ EXIT_RUNTIME_ERROR = 1
 EXIT_CONFIG_ERROR = 2
 
 EXECUTORS = ("single", "multi", "events")
+EXIT_WITH_PARENT_VAR = "EVRR_EXIT_WITH_PARENT"
+
+
+def exit_with_parent() -> bool:
+    """With EVRR_EXIT_WITH_PARENT=1 (set by our launcher and the tests), get SIGTERM when the
+    parent dies, so an interrupted run leaves no SCHED_FIFO loop spinning on the machine.
+    False when the parent is already gone."""
+    if os.environ.get(EXIT_WITH_PARENT_VAR) != "1":
+        return True
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
+    return os.getppid() != 1  # the parent may have gone before prctl
 
 
 class ConfigurationError(ValueError):
@@ -81,6 +97,8 @@ def run_nodes(
 ) -> int:
     """Run nodes composed in one process on one executor (closed in reverse order)."""
     args = list(sys.argv if argv is None else argv)
+    if not exit_with_parent():
+        return EXIT_RUNTIME_ERROR
     try:
         apply_network_defaults()
         preflight(args)

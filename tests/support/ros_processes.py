@@ -74,6 +74,8 @@ def ros_env(domain_id: int, base: Mapping[str, str] | None = None, **extra: str)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = DISCOVERY_RANGE
     env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"  # the output file is complete when the process is stopped
+    # Our nodes then die with the test process that started them (no stray SCHED_FIFO loops).
+    env["EVRR_EXIT_WITH_PARENT"] = "1"
     env.update(extra)
     return env
 

@@ -156,6 +156,7 @@ class CanopenDrive(Drive):
         self._last_emcy: EmcyError | None = None
         self._feedback_values = (0, 0, 0, 0, 0)  # statusword, current, error, position, velocity
         self.last_complete = False  # the last exchange got all its TPDOs before the deadline
+        self._match_loop_scheduling = self.config.emulate
         if self.config.emulate:
             self._check_emulated_config()
 
@@ -568,6 +569,8 @@ class CanopenDrive(Drive):
     def exchange(self, iq_target: float) -> DriveFeedback:
         t_start = time.perf_counter()
         self._check_operational()
+        if self._match_loop_scheduling:
+            self._give_emulator_loop_scheduling()
         seq = self._seq
         controlword = seq.next_controlword()
         target = self._units.amps_to_permille(seq.gate_target(iq_target))  # type: ignore[union-attr]
@@ -584,6 +587,17 @@ class CanopenDrive(Drive):
         feedback = self._cycle(int(controlword) & 0xFFFF, target, t_start)
         self._seq.observe(feedback.statusword, feedback.state)
         return feedback
+
+    def _give_emulator_loop_scheduling(self) -> None:
+        """First exchange in emulation: a real-time loop thread (SCHED_FIFO/RR) would starve
+        the emulated drive's thread on a busy host, which real hardware never is. Once."""
+        self._match_loop_scheduling = False
+        slave = self.emulated_slave
+        if slave is None or not hasattr(os, "sched_getscheduler"):
+            return
+        policy = os.sched_getscheduler(0)  # the calling thread (Linux)
+        if policy in (os.SCHED_FIFO, os.SCHED_RR):
+            slave.match_scheduling(policy, os.sched_getparam(0).sched_priority)
 
     def _check_operational(self) -> None:
         if not self._operational:

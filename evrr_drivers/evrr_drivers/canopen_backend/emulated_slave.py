@@ -19,6 +19,7 @@ Every callback runs in the slave's own python-can notifier thread.
 from __future__ import annotations
 
 import logging
+import os
 import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -184,6 +185,25 @@ class EmulatedElmoSlave:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    def match_scheduling(self, policy: int, priority: int) -> bool:
+        """Run the slave's receive thread (where the device steps) under this scheduling
+        policy/priority, e.g. the real-time loop's: an emulated drive stands for hardware that
+        the host's load does not starve. False if not permitted or not supported."""
+        notifier = self.network.notifier if self.network is not None else None
+        if notifier is None or not hasattr(os, "sched_setscheduler"):
+            return False
+        done = False
+        for reader in getattr(notifier, "_readers", []):
+            tid = getattr(reader, "native_id", None)
+            if tid is None:
+                continue
+            try:
+                os.sched_setscheduler(tid, policy, os.sched_param(priority))
+                done = True
+            except OSError as exc:
+                log.info("emulated slave: scheduling policy %s not applied: %s", policy, exc)
+        return done
 
     # ----------------------------------------------------------------------------- inspection
     @property

@@ -1,0 +1,362 @@
+"""The jump pipeline as real processes, for topic-level tests (tests/test_pipeline_integration.py).
+
+- start_pipeline(): the nodes of evrr_drivers.bringup.jump_pipeline() (the description
+  evrr_launch and jump.launch.py use) as NodeProcess children with the same executables and
+  ros-args; stop_pipeline() stops them in the launcher's order, escalating to SIGKILL.
+- PipelineObserver: the test's operator on an in-process RosSession: TopicProbes (deep QoS
+  history, so a busy test process loses nothing) on every topic the assertions need, the jump
+  command publisher, a readiness check on what has actually crossed the topics (graph
+  discovery alone precedes endpoint matching on a loaded machine), phase waits.
+- read_recorded_bag(): the bag read with the independent rosbags reader into arrays.
+- PlatformModel: the knee model and the configured angles/currents from config/ (read with
+  plain YAML, not through the nodes' parameter code).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from rclpy.qos import HistoryPolicy, QoSProfile
+
+from evrr_msgs_py import JumpCommand, JumpCommandKind, JumpPhase, PhaseTransition, topics
+
+from .ros_processes import NodeProcess, RosSession, TopicProbe
+
+PERIOD_NS = 1_000_000  # control_rate_hz = 1000 (config/driver.yaml)
+STOP_ORDER = ("jump_controller", "driver_node", "jump_pipeline", "monitor")
+JUMP_SEQUENCE = [JumpPhase.IDLE, JumpPhase.POSITIONING, JumpPhase.READY, JumpPhase.BURST,
+                 JumpPhase.FLIGHT, JumpPhase.LANDING, JumpPhase.DONE]
+MONITOR_DIAG = "evrr/monitor"
+DRIVER_LOOP_DIAG = "evrr/driver_loop"
+DRIVER_WATCHDOG_DIAG = "evrr/driver_watchdog"
+
+
+class PipelineError(AssertionError):
+    """The pipeline did not do what a run needs (with the nodes' log tails)."""
+
+
+# --------------------------------------------------------------------------- processes
+def start_pipeline(out_dir: Path, domain_id: int, form: str = "composed", backend: str = "sim",
+                   extra: Mapping[str, Mapping[str, str]] | None = None
+                   ) -> dict[str, NodeProcess]:
+    """Start monitor (recording to out_dir/bag) + driver + controller; logs in out_dir/logs."""
+    from evrr_drivers.bringup import config_dir, jump_pipeline, resolve_executable
+
+    specs = jump_pipeline(config_dir(), backend, out_dir / "bag",
+                          extra={k: dict(v) for k, v in (extra or {}).items()}, form=form)
+    procs: dict[str, NodeProcess] = {}
+    try:
+        for spec in specs:
+            argv = [resolve_executable(spec.package, spec.executable), *spec.ros_args()]
+            procs[spec.name] = NodeProcess(argv, domain_id=domain_id,
+                                           log_path=out_dir / "logs" / f"{spec.name}.log").start()
+    except BaseException:
+        stop_pipeline(procs)
+        raise
+    return procs
+
+
+def stop_pipeline(procs: Mapping[str, NodeProcess], timeout: float = 10.0) -> dict[str, int]:
+    """SIGINT in the launcher's order (controller, driver, monitor); SIGKILL after timeout."""
+    names = [n for n in STOP_ORDER if n in procs] + [n for n in procs if n not in STOP_ORDER]
+    codes: dict[str, int] = {}
+    for name in names:
+        if procs[name].proc is not None:
+            codes[name] = procs[name].stop(signal.SIGINT, timeout=timeout)
+    return codes
+
+
+def log_tails(procs: Mapping[str, NodeProcess], lines: int = 15) -> str:
+    parts = []
+    for name, proc in procs.items():
+        tail = proc.output().splitlines()[-lines:]
+        parts.append(f"--- {name} (pid {proc.proc.pid if proc.proc else '-'}, "
+                     f"{'running' if proc.running else f'exit {proc.proc.returncode}'}):\n"
+                     + "\n".join(tail))
+    return "\n".join(parts)
+
+
+# --------------------------------------------------------------------------- observer
+def deep_qos(spec, depth: int = 20000) -> QoSProfile:
+    """The topic's reliability and durability with a history deep enough for a whole run."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=spec.qos.reliability, durability=spec.qos.durability)
+
+
+def diag_values(probe: TopicProbe, name: str) -> dict[str, str] | None:
+    """The newest DiagnosticStatus called `name` seen on /diagnostics, as {key: value}."""
+    with probe._cond:
+        received = list(probe.received)
+    for r in reversed(received):
+        for status in r.msg.status:
+            if status.name == name:
+                return {kv.key: kv.value for kv in status.values}
+    return None
+
+
+class PipelineObserver:
+    """The operator of a test run: probes + jump commands, on its own RosSession.
+
+    The 1 kHz topics are collected undecoded (decoded after the run: a loaded machine must
+    not make the test process the slowest reader); the rare ones decoded on arrival."""
+
+    PROBED = (topics.MOTOR_STATE, topics.CURRENT_COMMAND, topics.JUMP_PHASE, topics.DRIVE_STATUS,
+              topics.JUMP_REPORT, topics.DIAGNOSTICS)
+    FAST = (topics.MOTOR_STATE.name, topics.CURRENT_COMMAND.name)
+
+    def __init__(self, session: RosSession) -> None:
+        self.session = session
+        self.node = session.create_node("pipeline_test_operator")
+        self.probes: dict[str, TopicProbe] = {
+            spec.name: TopicProbe(self.node, spec, qos=deep_qos(spec),
+                                  decode=spec.contract is not None and spec.name not in self.FAST)
+            for spec in self.PROBED
+        }
+        self._cmd_pub = self.node.create_publisher(
+            topics.JUMP_COMMAND.msg_type, topics.JUMP_COMMAND.name, topics.JUMP_COMMAND.qos)
+
+    def state(self) -> str:
+        """Probe counts, the spin thread's health and the machine's load, for failures."""
+        counts = ", ".join(f"{n}: {len(p.received)}" for n, p in self.probes.items())
+        alive = self.session._thread.is_alive()
+        load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+        return (f"test probes [{counts}]; test executor thread {'alive' if alive else 'DEAD'}; "
+                f"load average {load} on {os.cpu_count()} CPUs")
+
+    def decoded(self, spec) -> list[Any]:
+        """Every message of a probe as its contract dataclass, in arrival order."""
+        return [spec.contract.from_msg(r.msg) for r in list(self.probe(spec).received)]
+
+    def probe(self, spec) -> TopicProbe:
+        return self.probes[spec.name]
+
+    def send(self, kind: JumpCommandKind) -> None:
+        self._cmd_pub.publish(JumpCommand(kind).to_msg())
+
+    def transitions(self) -> list[PhaseTransition]:
+        return list(self.probe(topics.JUMP_PHASE).values())
+
+    @property
+    def phase(self) -> JumpPhase | None:
+        tr = self.transitions()
+        return tr[-1].phase if tr else None
+
+    def wait_phase(self, phases: Iterable[JumpPhase], timeout: float) -> bool:
+        wanted = set(phases)
+        return self.probe(topics.JUMP_PHASE).wait_for(
+            lambda r: bool(r) and r[-1].value.phase in wanted, timeout)
+
+    def diag(self, name: str) -> dict[str, str] | None:
+        return diag_values(self.probe(topics.DIAGNOSTICS), name)
+
+    def not_ready(self, form: str) -> list[str]:
+        """What is still missing before a command may be sent (empty: ready)."""
+        missing = []
+        if not self.probe(topics.MOTOR_STATE).received:
+            missing.append("no motor state from the driver")
+        if not self.probe(topics.JUMP_PHASE).received:
+            missing.append("no latched phase from the controller")
+        mon = self.diag(MONITOR_DIAG)
+        if mon is None or int(mon.get("samples", "0")) == 0 or int(mon.get("commands", "0")) == 0:
+            missing.append(f"monitor diagnostics show no samples/commands yet ({mon})")
+        if self._cmd_pub.get_subscription_count() < 2:
+            missing.append("jump command not matched by controller and recorder "
+                           f"({self._cmd_pub.get_subscription_count()} subscriptions)")
+        if form == "processes":
+            if not self.probe(topics.CURRENT_COMMAND).received:
+                missing.append("no current command from the controller")
+            drv = self.diag(DRIVER_LOOP_DIAG)
+            got = 0 if drv is None else (int(drv.get("commands_on_time", "0"))
+                                         + int(drv.get("commands_late", "0")))
+            if got == 0:
+                missing.append("the driver has received no command from the controller")
+        return missing
+
+    def wait_ready(self, form: str, procs: Mapping[str, NodeProcess], timeout: float) -> float:
+        """Block until not_ready() is empty; the seconds it took. Raises PipelineError."""
+        t0 = time.monotonic()
+        while True:
+            missing = self.not_ready(form)
+            if not missing:
+                return time.monotonic() - t0
+            dead = [n for n, p in procs.items() if not p.running]
+            if dead or time.monotonic() - t0 > timeout:
+                raise PipelineError(
+                    f"pipeline not ready after {time.monotonic() - t0:.1f} s "
+                    f"(exited: {dead}): {missing}; {self.state()}\n{log_tails(procs)}")
+            time.sleep(0.05)
+
+
+def run_jump(obs: PipelineObserver, procs: Mapping[str, NodeProcess],
+             position_timeout: float = 20.0, jump_timeout: float = 20.0
+             ) -> list[PhaseTransition]:
+    """position -> ready -> start -> done, then the report; returns the transitions up to
+    done (what happens later, e.g. a fault while holding the landed pose, is not the jump).
+    Raises PipelineError."""
+    obs.send(JumpCommandKind.POSITION)
+    if not obs.wait_phase([JumpPhase.READY, JumpPhase.FAULT], position_timeout) \
+            or obs.phase is not JumpPhase.READY:
+        raise PipelineError(f"not positioned: {_phase_text(obs)}; {obs.state()}\n"
+                            f"{log_tails(procs)}")
+    obs.send(JumpCommandKind.START)
+    if not obs.wait_phase([JumpPhase.DONE, JumpPhase.FAULT], jump_timeout) \
+            or obs.phase is not JumpPhase.DONE:
+        raise PipelineError(f"jump did not finish in done: {_phase_text(obs)}; {obs.state()}\n"
+                            f"{log_tails(procs)}")
+    jump = obs.transitions()
+    if not obs.probe(topics.JUMP_REPORT).wait_count(1, 10.0):
+        raise PipelineError(f"no jump report from the monitor; {obs.state()}\n"
+                            f"{log_tails(procs)}")
+    return jump
+
+
+def _phase_text(obs: PipelineObserver) -> str:
+    return "; ".join(f"{t.previous.value}->{t.phase.value} ({t.reason})"
+                     for t in obs.transitions()) or "no phase seen"
+
+
+@contextlib.contextmanager
+def ros_session_on(domain_id: int):
+    """A RosSession on domain_id with the network rule in os.environ for its lifetime (usable
+    from module-scoped fixtures, where monkeypatch is not available)."""
+    import pytest
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ROS_DOMAIN_ID", str(domain_id))
+        mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        mp.delenv("ROS_STATIC_PEERS", raising=False)
+        session = RosSession(domain_id)
+        try:
+            yield session
+        finally:
+            session.close()
+
+
+# --------------------------------------------------------------------------- the bag
+def _stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+@dataclass
+class RecordedBag:
+    """A bag's 1 kHz topics as stamp-sorted arrays, read with rosbags."""
+
+    counts: dict[str, int]
+    motor: dict[str, np.ndarray]  # stamp, angle, speed, iq
+    command: dict[str, np.ndarray]  # stamp, iq
+    knee: dict[str, np.ndarray]  # stamp, q2, omega, tau
+    transitions: list[PhaseTransition] = field(default_factory=list)
+    reports: list[dict[str, str]] = field(default_factory=list)
+
+
+def read_recorded_bag(bag_dir: Path) -> RecordedBag:
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    rows: dict[str, list[tuple]] = {topics.MOTOR_STATE.name: [], topics.CURRENT_COMMAND.name: [],
+                                    topics.KNEE_STATE.name: []}
+    transitions: list[PhaseTransition] = []
+    reports: list[dict[str, str]] = []
+    with Reader(bag_dir) as reader:
+        counts: dict[str, int] = {}
+        for c in reader.connections:
+            counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+        wanted = [c for c in reader.connections
+                  if c.topic in rows or c.topic in (topics.JUMP_PHASE.name,
+                                                    topics.JUMP_REPORT.name)]
+        for conn, _t, data in reader.messages(wanted):
+            msg = store.deserialize_cdr(data, conn.msgtype)
+            if conn.topic == topics.MOTOR_STATE.name:
+                rows[conn.topic].append((_stamp_ns(msg.header), msg.position[0], msg.velocity[0],
+                                         msg.effort[0]))
+            elif conn.topic == topics.CURRENT_COMMAND.name:
+                rows[conn.topic].append((_stamp_ns(msg.header), msg.effort[0]))
+            elif conn.topic == topics.KNEE_STATE.name:
+                rows[conn.topic].append((_stamp_ns(msg.header), msg.position[0], msg.velocity[0],
+                                         msg.effort[0]))
+            elif conn.topic == topics.JUMP_PHASE.name:
+                transitions.append(PhaseTransition.from_msg(msg))
+            else:
+                reports.append({kv.key: kv.value for kv in msg.values})
+
+    def arrays(topic: str, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+        data = sorted(rows[topic])
+        out = {}
+        for i, name in enumerate(names):
+            col = [r[i] for r in data]
+            out[name] = np.array(col, dtype=np.int64 if name == "stamp" else float)
+        return out
+
+    return RecordedBag(
+        counts=counts,
+        motor=arrays(topics.MOTOR_STATE.name, ("stamp", "angle", "speed", "iq")),
+        command=arrays(topics.CURRENT_COMMAND.name, ("stamp", "iq")),
+        knee=arrays(topics.KNEE_STATE.name, ("stamp", "q2", "omega", "tau")),
+        transitions=transitions,
+        reports=reports,
+    )
+
+
+def motor_arrays(states: Iterable[Any]) -> dict[str, np.ndarray]:
+    """MotorState samples as stamp-sorted arrays, duplicates removed."""
+    seen = {}
+    for v in states:
+        seen[v.stamp_ns] = (v.motor_angle, v.motor_speed, v.iq_actual)
+    stamps = sorted(seen)
+    return {
+        "stamp": np.array(stamps, dtype=np.int64),
+        "angle": np.array([seen[s][0] for s in stamps], dtype=float),
+        "speed": np.array([seen[s][1] for s in stamps], dtype=float),
+        "iq": np.array([seen[s][2] for s in stamps], dtype=float),
+    }
+
+
+def max_gap_cycles(stamps: np.ndarray) -> tuple[float, int]:
+    """(largest stamp gap in control periods, number of gaps over 2 periods)."""
+    if len(stamps) < 2:
+        return float("nan"), 0
+    gaps = np.diff(np.sort(stamps)) / PERIOD_NS
+    return float(gaps.max()), int((gaps > 2.0).sum())
+
+
+# --------------------------------------------------------------------------- the model
+class PlatformModel:
+    """The knee and the jump settings the nodes are configured with (config/*.yaml)."""
+
+    def __init__(self, config: Path | None = None) -> None:
+        from evrr_control.platform_params import build_platform
+        from evrr_drivers.bringup import config_dir
+
+        cfg = config or config_dir()
+        shared = _ros_params(cfg / "platform_1dof.yaml", "/**")
+        self.controller = _ros_params(cfg / "jump_controller.yaml", "jump_controller")
+        self.driver = _ros_params(cfg / "driver.yaml", "driver_node")
+        self.platform = build_platform(shared)
+        self.transmission = self.platform.transmission
+        # K_T in the drive's convention: peak torque per peak current of the motor table.
+        self.kt = float(shared["model.motor.tau_peak"]) / float(shared["model.motor.iq_peak"])
+        self.iq_peak = float(self.controller["iq_peak"])
+        self.q2_takeoff_detect = float(self.controller["q2_takeoff_detect"])
+        self.current_loop_tau_s = float(self.driver["sim.current_loop_tau"])
+
+    def q2(self, motor_angle: np.ndarray) -> np.ndarray:
+        return np.asarray(self.transmission.joint_angle(np.asarray(motor_angle)), dtype=float)
+
+    def tau_j(self, motor_angle: np.ndarray, iq: np.ndarray) -> np.ndarray:
+        q2 = self.q2(motor_angle)
+        return self.kt * np.asarray(iq) * np.asarray(self.transmission.ratio(q2), dtype=float)
+
+
+def _ros_params(path: Path, section: str) -> dict[str, Any]:
+    data = yaml.safe_load(path.read_text())
+    return dict(data[section]["ros__parameters"])

@@ -1,0 +1,209 @@
+"""Smoke tests of the benchmark runners: bench_pipeline's quickest real run (both forms, ~25 s)
+and run_all on its quickest benchmark, their JSON keys and invariants, and the failure paths
+(bad arguments, a benchmark that fails or writes no JSON)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tests.benchmarks import bench_pipeline, run_all
+from tests.support.ros_processes import REPO_ROOT, ros_env
+
+FORM_NODES = {"composed": {"jump_pipeline", "monitor"},
+              "processes": {"driver_node", "jump_controller", "monitor"}}
+
+
+def _finite(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _run(argv: list[str], domain: int, timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", *argv], cwd=REPO_ROOT, env=ros_env(domain),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.slow
+def test_bench_pipeline_quick_run_writes_the_documented_json(tmp_path: Path, ros_domain: int):
+    out = tmp_path / "bench_pipeline.json"
+    done = _run(["tests.benchmarks.bench_pipeline", "--seconds", "1", "--out", str(out),
+                 "--domain", str(ros_domain)], ros_domain, timeout=150)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    assert doc["benchmark"] == "bench_pipeline"
+    assert set(doc["forms"]) == set(bench_pipeline.FORMS)
+    for form, f in doc["forms"].items():
+        assert f["ok"], f
+        lat = f["latency_us"]
+        for kind in ("state_to_command", "command_publish", "command_arrival"):
+            assert lat[kind]["n"] > 0
+            for stat in ("median", "p90", "p99", "max"):
+                assert _finite(lat[kind][stat]) and lat[kind][stat] > 0, (form, kind, stat)
+            assert lat[kind]["median"] <= lat[kind]["p99"] <= lat[kind]["max"]
+        # A command cannot leave its publisher before the state it answers was stamped, nor
+        # arrive one hop away before it left.
+        assert lat["command_publish"]["median"] <= lat["command_arrival"]["median"]
+        c = f["commands"]
+        assert _finite(c["cycles"]) and c["cycles"] > 0
+        # The 1 kHz loop cannot run more cycles than the time between its diagnostics allows.
+        assert c["cycles"] <= 1000 * c["diag_window_s"] * 1.05 + 5
+        assert 0 <= c["missed"] <= c["cycles"]
+        assert c["missed_fraction"] == pytest.approx(c["missed"] / c["cycles"])
+        assert c["on_time"] + c["late_applied"] + c["late_dropped"] <= c["cycles"] + 2
+        rec = f["recorder"]
+        assert _finite(rec["messages_per_s"]) and rec["messages_per_s"] > 0
+        assert rec["bag"]["message_count"] > 0 and rec["bag"]["topics"]["/evrr/motor_state"] > 0
+        assert _finite(rec["motor_states_recorded_per_driver_cycle"])
+        cpu = f["cpu"]
+        assert set(cpu["per_node"]) == FORM_NODES[form]
+        for node in cpu["per_node"].values():
+            assert _finite(node["percent_of_one_core"]) and node["percent_of_one_core"] >= 0
+        assert _finite(cpu["machine_busy_percent_of_one_core"])
+        assert f["sequence"]["window_s"] >= 1.0
+        assert _finite(f["loop"]["lateness_p99_us_median"])
+    # Composed: the command is computed inside the cycle that stamped its state.
+    probe = doc["forms"]["composed"]["commands"]["probe"]
+    assert probe["published_within_one_period_fraction"] >= 0.9
+    assert doc["forms"]["composed"]["cpu"]["per_node"]["jump_pipeline"]["sched_fifo_threads"] >= 0
+    comp = doc["comparison"]
+    for key in ("latency_median", "latency_p99", "command_publish_median", "pipeline_cpu"):
+        assert _finite(comp[key]) and comp[key] > 0, key
+    assert doc["recommendation"]["form"] in bench_pipeline.FORMS
+
+
+def test_run_all_quick_collects_a_benchmark_json(tmp_path: Path, ros_domain: int):
+    base = min(ros_domain, run_all.DOMAIN_ID_MAX - 3)
+    done = _run(["tests.benchmarks.run_all", "--quick", "--only", "bench_design", "--out-dir",
+                 str(tmp_path), "--domain-base", str(base)], ros_domain, timeout=120)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    report = json.loads((tmp_path / "run_all.json").read_text())
+    assert report["ok"] is True and report["quick"] is True
+    [entry] = report["benchmarks"]
+    assert entry["name"] == "bench_design" and entry["ok"] and entry["returncode"] == 0
+    assert "designs/CPU-s" in entry["summary"]
+    assert "bench_design" in done.stdout and "1/1 benchmarks ok" in done.stdout
+    design = json.loads(Path(entry["json_path"]).read_text())
+    for name in ("batch_float64", "batch_float32"):
+        assert _finite(design["throughput"][name]["designs_per_cpu_s"])
+    assert _finite(design["full_study"]["wall_s"])
+    assert (tmp_path / "logs" / "bench_design.log").is_file()
+
+
+# --------------------------------------------------------------------------- failure paths
+def _bench(name: str = "bench_fake") -> run_all.Benchmark:
+    return run_all.Benchmark(name, (), (), None, lambda doc: f"keys {sorted(doc)}")
+
+
+def test_run_one_reports_a_failing_benchmark(tmp_path: Path):
+    outcome = run_all.run_one(_bench(), True, tmp_path, 180,
+                              argv=[sys.executable, "-c", "raise SystemExit(3)"])
+    assert not outcome.ok and outcome.returncode == 3
+    assert "FAILED" in outcome.summary
+
+
+def test_run_one_rejects_a_benchmark_without_json(tmp_path: Path):
+    stale = tmp_path / "bench_fake.json"
+    stale.write_text("{}")  # left over from an earlier run: must not count
+    outcome = run_all.run_one(_bench(), True, tmp_path, 180, argv=[sys.executable, "-c", "pass"])
+    assert not outcome.ok and outcome.returncode == 0
+    assert "no JSON" in outcome.summary
+
+
+def test_run_one_accepts_a_benchmark_that_wrote_json(tmp_path: Path):
+    out = tmp_path / "bench_fake.json"
+    code = f"import json; open({str(out)!r}, 'w').write(json.dumps({{'a': 1}}))"
+    outcome = run_all.run_one(_bench(), True, tmp_path, 180, argv=[sys.executable, "-c", code])
+    assert outcome.ok and outcome.summary == "keys ['a']"
+
+
+def test_run_one_stops_a_benchmark_at_its_timeout(tmp_path: Path):
+    outcome = run_all.run_one(_bench(), True, tmp_path, 180, timeout_s=1.0,
+                              argv=[sys.executable, "-c", "import time; time.sleep(60)"])
+    assert not outcome.ok and "timed out" in outcome.summary and outcome.seconds < 30
+
+
+def test_run_all_exits_nonzero_when_one_benchmark_fails(tmp_path: Path, monkeypatch):
+    def fake_run_one(bench, quick, out_dir, base, timeout=None):
+        ok = bench.name != "bench_design"
+        return run_all.Outcome(bench.name, ok, 0 if ok else 1, 0.1, "", "", "x")
+
+    monkeypatch.setattr(run_all, "run_one", fake_run_one)
+    assert run_all.main(["--only", "bench_design", "--out-dir", str(tmp_path)]) == 1
+    assert run_all.main(["--only", "bench_pipeline", "--out-dir", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "run_all.json").read_text())
+    assert [b["name"] for b in report["benchmarks"]] == ["bench_pipeline"]
+
+
+@pytest.mark.parametrize("argv", [["--only", "bench_nothing"], ["--domain-base", "231"],
+                                  ["--timeout", "0"]])
+def test_run_all_rejects_bad_arguments(argv: list[str], tmp_path: Path):
+    with pytest.raises(SystemExit) as exc:
+        run_all.main([*argv, "--out-dir", str(tmp_path)])
+    assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("argv", [["--forms", "composed,bogus"], ["--seconds", "0"],
+                                  ["--domain", "233"], ["--set", "driver_node.watchdog_ms=1"],
+                                  ["--set", "nobody:x=1"], ["--rt-threads", "100"]])
+def test_bench_pipeline_rejects_bad_arguments(argv: list[str]):
+    with pytest.raises(SystemExit) as exc:
+        bench_pipeline.parse_args(argv)
+    assert exc.value.code == 2
+
+
+def test_bench_pipeline_parses_overrides():
+    args = bench_pipeline.parse_args(["--set", "driver_node:watchdog_ms=20",
+                                      "--set", "jump_controller:stale_state_ms=50",
+                                      "--forms", "processes"])
+    assert args.extra == {"driver_node": {"watchdog_ms": "20"},
+                          "jump_controller": {"stale_state_ms": "50"}}
+    assert args.form_list == ["processes"]
+    assert bench_pipeline.profile(args)[0] == "overrides"
+
+
+# --------------------------------------------------------------------------- summary pieces
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 20_000), st.sampled_from(["idle", "ready", "fault"])),
+                max_size=12),
+       st.integers(1, 10_000), st.integers(1, 10_000))
+def test_phase_times_cover_the_window_exactly(transitions, start, length):
+    run = bench_pipeline.RunData("composed")
+    run.window_wall_ns = (start * 1000, (start + length) * 1000)
+    run.transitions = [(t * 1000, p) for t, p in transitions]
+    times = bench_pipeline.phase_times_s(run)
+    assert all(v > 0 for v in times.values())
+    assert sum(times.values()) == pytest.approx(length * 1e-6)
+
+
+def _form(missed: float, p99: float) -> dict:
+    return {"latency_us": {"state_to_command": {"median": p99 / 2, "p99": p99},
+                           "command_publish": {"median": p99 / 3, "p99": p99 / 2}},
+            "commands": {"missed_fraction": missed}, "sequence": {"faults_per_minute": 0.0},
+            "cpu": {"pipeline_percent_of_one_core": 50.0},
+            "recorder": {"messages_per_s": 5000.0}, "loop": {"lateness_p99_us_median": 10.0}}
+
+
+@pytest.mark.parametrize(("composed", "processes", "best"), [
+    (_form(0.0, 500.0), _form(0.3, 100_000.0), "composed"),
+    (_form(0.2, 500.0), _form(0.0, 900.0), "processes"),  # fewer missed commands wins
+    (_form(0.0, 900.0), _form(0.0, 500.0), "processes"),  # then the lower p99
+])
+def test_recommendation_follows_the_numbers(composed, processes, best):
+    ratios, rec = bench_pipeline.compare({"composed": composed, "processes": processes})
+    assert rec["form"] == best
+    assert ratios["latency_p99"] == pytest.approx(processes["latency_us"]["state_to_command"]["p99"]
+                                                  / composed["latency_us"]["state_to_command"]["p99"])
+
+
+def test_percentiles_of_nothing_are_null_not_nan():
+    p = bench_pipeline.percentiles_us([])
+    assert p["n"] == 0 and p["median"] is None
+    q = bench_pipeline.percentiles_us([1000, 2000, 3000])
+    assert q["median"] == pytest.approx(2.0) and q["max"] == pytest.approx(3.0)
