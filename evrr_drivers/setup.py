@@ -10,7 +10,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "tests"]),
-    package_data={PACKAGE: ["*.yaml", "*.eds", "data/*"]},
+    package_data={PACKAGE: ["*.yaml", "data/*"], PACKAGE + ".canopen_backend": ["*.eds"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),

@@ -30,6 +30,37 @@ def _run(argv: list[str], domain: int, timeout: float) -> subprocess.CompletedPr
                           capture_output=True, text=True, timeout=timeout)
 
 
+def _check_form(form: str, f: dict) -> None:
+    assert f["ok"], f
+    lat = f["latency_us"]
+    for kind in ("state_to_command", "command_publish", "command_arrival"):
+        assert lat[kind]["n"] > 0
+        for stat in ("median", "p90", "p99", "max"):
+            assert _finite(lat[kind][stat]) and lat[kind][stat] > 0, (form, kind, stat)
+        assert lat[kind]["median"] <= lat[kind]["p99"] <= lat[kind]["max"]
+    # A command cannot leave its publisher before the state it answers was stamped, nor
+    # arrive one hop away before it left.
+    assert lat["command_publish"]["median"] <= lat["command_arrival"]["median"]
+    c = f["commands"]
+    assert _finite(c["cycles"]) and c["cycles"] > 0
+    # The 1 kHz loop cannot run more cycles than the time between its diagnostics allows.
+    assert c["cycles"] <= 1000 * c["diag_window_s"] * 1.05 + 5
+    assert 0 <= c["missed"] <= c["cycles"]
+    assert c["missed_fraction"] == pytest.approx(c["missed"] / c["cycles"])
+    assert c["on_time"] + c["late_applied"] + c["late_dropped"] <= c["cycles"] + 2
+    rec = f["recorder"]
+    assert _finite(rec["messages_per_s"]) and rec["messages_per_s"] > 0
+    assert rec["bag"]["message_count"] > 0 and rec["bag"]["topics"]["/evrr/motor_state"] > 0
+    assert _finite(rec["motor_states_recorded_per_driver_cycle"])
+    cpu = f["cpu"]
+    assert set(cpu["per_node"]) == FORM_NODES[form]
+    for node in cpu["per_node"].values():
+        assert _finite(node["percent_of_one_core"]) and node["percent_of_one_core"] >= 0
+    assert _finite(cpu["machine_busy_percent_of_one_core"])
+    assert f["sequence"]["window_s"] >= 1.0
+    assert _finite(f["loop"]["lateness_p99_us_median"])
+
+
 @pytest.mark.slow
 def test_bench_pipeline_quick_run_writes_the_documented_json(tmp_path: Path, ros_domain: int):
     out = tmp_path / "bench_pipeline.json"
@@ -40,34 +71,11 @@ def test_bench_pipeline_quick_run_writes_the_documented_json(tmp_path: Path, ros
     assert doc["benchmark"] == "bench_pipeline"
     assert set(doc["forms"]) == set(bench_pipeline.FORMS)
     for form, f in doc["forms"].items():
-        assert f["ok"], f
-        lat = f["latency_us"]
-        for kind in ("state_to_command", "command_publish", "command_arrival"):
-            assert lat[kind]["n"] > 0
-            for stat in ("median", "p90", "p99", "max"):
-                assert _finite(lat[kind][stat]) and lat[kind][stat] > 0, (form, kind, stat)
-            assert lat[kind]["median"] <= lat[kind]["p99"] <= lat[kind]["max"]
-        # A command cannot leave its publisher before the state it answers was stamped, nor
-        # arrive one hop away before it left.
-        assert lat["command_publish"]["median"] <= lat["command_arrival"]["median"]
-        c = f["commands"]
-        assert _finite(c["cycles"]) and c["cycles"] > 0
-        # The 1 kHz loop cannot run more cycles than the time between its diagnostics allows.
-        assert c["cycles"] <= 1000 * c["diag_window_s"] * 1.05 + 5
-        assert 0 <= c["missed"] <= c["cycles"]
-        assert c["missed_fraction"] == pytest.approx(c["missed"] / c["cycles"])
-        assert c["on_time"] + c["late_applied"] + c["late_dropped"] <= c["cycles"] + 2
-        rec = f["recorder"]
-        assert _finite(rec["messages_per_s"]) and rec["messages_per_s"] > 0
-        assert rec["bag"]["message_count"] > 0 and rec["bag"]["topics"]["/evrr/motor_state"] > 0
-        assert _finite(rec["motor_states_recorded_per_driver_cycle"])
-        cpu = f["cpu"]
-        assert set(cpu["per_node"]) == FORM_NODES[form]
-        for node in cpu["per_node"].values():
-            assert _finite(node["percent_of_one_core"]) and node["percent_of_one_core"] >= 0
-        assert _finite(cpu["machine_busy_percent_of_one_core"])
-        assert f["sequence"]["window_s"] >= 1.0
-        assert _finite(f["loop"]["lateness_p99_us_median"])
+        try:
+            _check_form(form, f)
+        except (AssertionError, KeyError, TypeError) as exc:
+            raise AssertionError(f"{form}: {exc!r}\n{json.dumps(f, indent=1)[:6000]}\n"
+                                 f"{done.stdout[-2000:]}") from exc
     # Composed: the command is computed inside the cycle that stamped its state.
     probe = doc["forms"]["composed"]["commands"]["probe"]
     assert probe["published_within_one_period_fraction"] >= 0.9

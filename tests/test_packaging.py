@@ -186,7 +186,7 @@ def test_installed_tree_runs_with_its_own_packages(colcon_install: Path, tmp_pat
 def test_the_evrr_colcon_command_line_is_accepted_by_colcon(tmp_path: Path) -> None:
     """`ros2_ws/evrr colcon` passes fixed options to colcon build: colcon must accept them."""
     text = (WS / "evrr").read_text()
-    match = re.search(r'exec "\$VENV/bin/colcon" build (.*?) "\$@"', text)
+    match = re.search(r'exec "\$VENV/bin/colcon" build ?(.*?)"\$@"', text)
     assert match, "ros2_ws/evrr: colcon build line not found"
     options = shlex.split(match.group(1))
     result = subprocess.run([str(COLCON), "--log-base", str(tmp_path / "log"), "build", *options,

@@ -246,9 +246,11 @@ class RunCache:
 def runs(tmp_path_factory: pytest.TempPathFactory):
     cache = RunCache(tmp_path_factory.mktemp("pipeline"))
     yield cache
-    for proc in cache.started:  # belt and braces: nothing we started may outlive the module
-        if proc.running:
-            proc.stop(signal.SIGKILL, timeout=5.0)
+    # Belt and braces: nothing we started may outlive the module (a driver runs SCHED_FIFO).
+    strays = [proc for proc in cache.started if proc.running]
+    for proc in strays:
+        proc.stop(signal.SIGKILL, timeout=5.0)
+    assert not strays, f"processes still running after their runs: {[p.argv[0] for p in strays]}"
 
 
 @pytest.fixture(scope="module", params=["processes", "composed"])
