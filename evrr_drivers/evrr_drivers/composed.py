@@ -12,14 +12,12 @@ Each node reads its own params-file section (driver_node:, jump_controller:) and
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Sequence
 
 from evrr_control.controller.node import JumpControllerNode
-from evrr_msgs_py.params import ParameterConfigError
-from evrr_msgs_py.runtime import EXIT_CONFIG_ERROR, EvrrNode, run_nodes
+from evrr_msgs_py.runtime import EvrrNode, run_nodes
 
-from .driver_node import DriverNode, executor_choice
+from .driver_node import DriverNode, run_with_executor
 
 
 def compose() -> list[EvrrNode]:
@@ -35,13 +33,7 @@ def compose() -> list[EvrrNode]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = list(sys.argv if argv is None else argv)
-    try:
-        executor = executor_choice(args)
-    except ParameterConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        return EXIT_CONFIG_ERROR
-    return run_nodes(compose, args, executor=executor)
+    return run_with_executor(lambda args, ex: run_nodes(compose, args, executor=ex), argv)
 
 
 if __name__ == "__main__":

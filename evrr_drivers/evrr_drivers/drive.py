@@ -114,6 +114,26 @@ class DriveSequencing:
             seq.set_goal(DriveRequestKind.DISABLE)
 
 
+class SequencedDrive(Drive):
+    """A Drive whose power sequencing is a DriveSequencing in self._seq (both backends)."""
+
+    _seq: DriveSequencing
+
+    @property
+    def state(self) -> DriveState:
+        """The state read in the last period."""
+        return self._seq.state
+
+    @property
+    def stopping(self) -> bool:
+        """True while a safe stop holds the target at zero (cleared by request(ENABLE))."""
+        return self._seq.stopping
+
+    @property
+    def safe_stop_reason(self) -> str:
+        return self._seq.safe_stop_reason
+
+
 def make_drive(backend: str, config: Mapping[str, Any]) -> Drive:
     """Build a backend: 'sim' (evrr_drivers.sim.backend.SimDrive) or 'canopen'
     (evrr_drivers.canopen_backend.backend.CanopenDrive, imported only when asked for so a

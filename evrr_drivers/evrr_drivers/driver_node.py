@@ -773,14 +773,20 @@ class DriverNode(EvrrNode):
         self._teardown()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def run_with_executor(runner: Callable[[list[str], str], int],
+                      argv: Sequence[str] | None = None) -> int:
+    """Resolve the 'executor' parameter before any node exists, then run."""
     args = list(sys.argv if argv is None else argv)
     try:
         executor = executor_choice(args)
     except ParameterConfigError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return EXIT_CONFIG_ERROR
-    return run_node(DriverNode, args, executor=executor)
+    return runner(args, executor)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_with_executor(lambda args, ex: run_node(DriverNode, args, executor=ex), argv)
 
 
 if __name__ == "__main__":

@@ -975,8 +975,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                            f"at SCHED_FIFO {args.rt_threads}" if args.rt_threads else "off"),
             "wall_s": time.monotonic() - started, "rate_hz": 1e9 / PERIOD_NS,
             "backend": "sim",
-            "drive": ("steady positioning hold in READY (PD + gravity compensation at q2_0) "
-                      f"for {args.seconds:g} s, then "
+            "drive": ("'position', then the steady positioning hold in READY (PD + gravity "
+                      f"compensation at q2_0) until {args.seconds:g} s from 'position', faults "
+                      "reset and re-positioned, then "
                       + ("a jump ('start': burst, flight, landing, done) and 1.2 s of the "
                          "landed hold" if args.jump else "1.2 s more of the hold (no jump)")),
             "latency_definition": ("state_to_command: state stamp (the driver's cycle wake-up) "

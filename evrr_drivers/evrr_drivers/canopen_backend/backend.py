@@ -34,7 +34,7 @@ from evrr_msgs_py.drive import DriveRequestKind, DriveState
 from evrr_msgs_py.sim import SimTruth
 
 from ..cia402 import DISABLE_VOLTAGE, ModesOfOperation, decode_statusword
-from ..drive import Drive, DriveFeedback, DriveSequencing
+from ..drive import DriveFeedback, DriveSequencing, SequencedDrive
 from ..units import DriveConfigError, DriveError, ElmoUnits, PositionUnwrapper
 from . import objects as obj
 from .config import CanopenConfig
@@ -121,7 +121,7 @@ def _sim_keys() -> tuple[str, ...]:
     return sim_config_keys()
 
 
-class CanopenDrive(Drive):
+class CanopenDrive(SequencedDrive):
     """The canopen backend. config: 'canopen.*' parameters (see config.CANOPEN_PARAM_SPECS;
     flat dotted keys or a nested 'canopen' section), 'control_period' [s], and, for
     canopen.emulate = true, the sim backend's settings for the emulated drive (SimElmoConfig
@@ -166,18 +166,6 @@ class CanopenDrive(Drive):
         if self._units is None:
             raise DriveError("canopen drive units are read from the drive (0x6075) in open()")
         return self._units
-
-    @property
-    def state(self) -> DriveState:
-        return self._seq.state
-
-    @property
-    def stopping(self) -> bool:
-        return self._seq.stopping
-
-    @property
-    def safe_stop_reason(self) -> str:
-        return self._seq.safe_stop_reason
 
     @property
     def last_emcy(self) -> EmcyError | None:

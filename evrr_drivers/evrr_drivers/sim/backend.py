@@ -10,11 +10,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from evrr_msgs_py.drive import DriveRequestKind, DriveState
+from evrr_msgs_py.drive import DriveRequestKind
 from evrr_msgs_py.sim import SimTruth
 
 from ..cia402 import decode_statusword
-from ..drive import Drive, DriveFeedback, DriveSequencing
+from ..drive import DriveFeedback, DriveSequencing, SequencedDrive
 from ..units import DriveConfigError, DriveError, PositionUnwrapper
 from .simulated_elmo import SimElmoConfig, SimulatedElmoDrive
 
@@ -55,7 +55,7 @@ def _model_objects(config: Mapping[str, Any]) -> tuple[Any, Any, Any, Any]:
     return objs["leg"], tr, objs["motor"], objs["plant_params"]
 
 
-class SimDrive(Drive):
+class SimDrive(SequencedDrive):
     """The sim backend. config: SimElmoConfig keys (plain values) + model objects
     ('platform' or 'leg'/'transmission'/'motor'/'plant_params'). Validated at construction
     (DriveConfigError naming the key); open() builds the device with the plant at q2_0."""
@@ -146,20 +146,6 @@ class SimDrive(Drive):
         )
 
     # -- extras -----------------------------------------------------------------------------
-    @property
-    def state(self) -> DriveState:
-        """The state read in the last period."""
-        return self._seq.state
-
-    @property
-    def stopping(self) -> bool:
-        """True while a safe stop holds the target at zero (cleared by request(ENABLE))."""
-        return self._seq.stopping
-
-    @property
-    def safe_stop_reason(self) -> str:
-        return self._seq.safe_stop_reason
-
     @property
     def control_period(self) -> float:
         return self._config.control_period
