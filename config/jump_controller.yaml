@@ -59,4 +59,4 @@ jump_controller:
     landing_timeout: 3.0             # s from the start of landing
 
     # Watchdog.
-    stale_state_ms: 20.0             # ms without a motor state (or between two stamps)
+    stale_state_ms: 50.0             # ms without a motor state (or between two stamps)

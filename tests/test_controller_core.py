@@ -450,7 +450,8 @@ FAULTS = {
     "drive_fault": (lambda s: s.step(-1.5, status=FAULTED), "drive fault"),
     "drive_safe_stop": (lambda s: s.step(-1.5, status=SAFE_STOPPED), "safe stop"),
     "drive_left_enabled": (lambda s: s.step(-1.5, status=QUICK_STOPPED), "left OPERATION"),
-    "stamp_gap": (lambda s: s.step(-1.5, dt_ms=25.0), "stale"),
+    # A gap just beyond the configured stale limit.
+    "stamp_gap": (lambda s: s.step(-1.5, dt_ms=JumpConfig().stale_state_ms + 5.0), "stale"),
     "stamp_backwards": (lambda s: s.step(-1.5, dt_ms=-3.0), "went back"),
     "nan_angle": (lambda s: s.raw(math.nan), "non-finite"),
     "nan_speed": (lambda s: s.raw(0.0, math.nan), "non-finite"),

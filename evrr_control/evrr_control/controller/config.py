@@ -78,7 +78,9 @@ _ROWS: tuple[tuple[str, Any, str, float | None, float | None, str], ...] = (
      "landed: tolerance and settle_speed_tol held this long"),
     ("landing_timeout", 3.0, "s", 0.01, 60.0, "fault if not landed and settled after this"),
     # --- watchdog
-    ("stale_state_ms", 20.0, "ms", 0.1, 10000.0,
+    # 50 ms: the driver's own 5 ms command watchdog guards the current; this one guards the
+    # state stream and must tolerate a CPython loop stall on a loaded host without faulting.
+    ("stale_state_ms", 50.0, "ms", 0.1, 10000.0,
      "fault when no motor state came for this long (or two stamps are further apart)"),
 )
 
