@@ -130,10 +130,11 @@ class JumpRun:
 
 def _collect(name: str, form: str, backend: str, out_dir: Path, overrides, obs: PipelineObserver,
              codes: dict[str, int], ready_s: float, t0: float, events: dict) -> JumpRun:
-    states = obs.decoded(topics.MOTOR_STATE)
+    received = obs.decoded(topics.MOTOR_STATE)
+    states = [v for _, v in received]
     recv: dict[int, int] = {}
-    for state, r in zip(states, list(obs.probe(topics.MOTOR_STATE).received), strict=False):
-        recv.setdefault(state.stamp_ns, r.recv_ns)
+    for t, state in received:
+        recv.setdefault(state.stamp_ns, t)
     reports = obs.probe(topics.JUMP_REPORT).values()
     every = obs.transitions()
     jump = events.get("jump_transitions", every)
@@ -141,7 +142,7 @@ def _collect(name: str, form: str, backend: str, out_dir: Path, overrides, obs: 
     return JumpRun(
         name=name, form=form, backend=backend, out_dir=out_dir, overrides=overrides,
         transitions=jump, motor=motor_arrays(states),
-        motor_recv_ns=recv, commands=obs.decoded(topics.CURRENT_COMMAND),
+        motor_recv_ns=recv, commands=[v for _, v in obs.decoded(topics.CURRENT_COMMAND)],
         drive_status=obs.probe(topics.DRIVE_STATUS).values(),
         report=reports[-1] if reports else None,
         driver_loop=obs.diag(DRIVER_LOOP_DIAG), driver_watchdog=obs.diag(DRIVER_WATCHDOG_DIAG),

@@ -103,24 +103,47 @@ def diag_values(probe: TopicProbe, name: str) -> dict[str, str] | None:
     return None
 
 
+class RawProbe:
+    """A TopicProbe for the 1 kHz streams: a raw subscription keeping (receive time, CDR bytes),
+    decoded after the run. Building a Python message per sample costs the test process CPU
+    that the pipeline under test needs on a 2-core machine."""
+
+    def __init__(self, node, spec, qos: QoSProfile) -> None:
+        self.spec = spec
+        self.received: list[tuple[int, bytes]] = []
+        self.subscription = node.create_subscription(
+            spec.msg_type, spec.name, self._on_data, qos, raw=True)
+
+    def _on_data(self, data: bytes) -> None:
+        self.received.append((time.monotonic_ns(), data))  # one append: atomic under the GIL
+
+    def decoded(self) -> list[tuple[int, Any]]:
+        """(monotonic receive time [ns], contract value) per message, in arrival order."""
+        from rclpy.serialization import deserialize_message
+
+        spec = self.spec
+        return [(t, spec.contract.from_msg(deserialize_message(d, spec.msg_type)))
+                for t, d in list(self.received)]
+
+
 class PipelineObserver:
     """The operator of a test run: probes + jump commands, on its own RosSession.
 
-    The 1 kHz topics are collected undecoded (decoded after the run: a loaded machine must
-    not make the test process the slowest reader); the rare ones decoded on arrival."""
+    The 1 kHz topics go to RawProbes (decoded after the run); the rare ones to TopicProbes."""
 
-    PROBED = (topics.MOTOR_STATE, topics.CURRENT_COMMAND, topics.JUMP_PHASE, topics.DRIVE_STATUS,
-              topics.JUMP_REPORT, topics.DIAGNOSTICS)
-    FAST = (topics.MOTOR_STATE.name, topics.CURRENT_COMMAND.name)
+    PROBED = (topics.JUMP_PHASE, topics.DRIVE_STATUS, topics.JUMP_REPORT, topics.DIAGNOSTICS)
+    FAST = (topics.MOTOR_STATE, topics.CURRENT_COMMAND)
 
     def __init__(self, session: RosSession) -> None:
         self.session = session
         self.node = session.create_node("pipeline_test_operator")
-        self.probes: dict[str, TopicProbe] = {
+        self.probes: dict[str, TopicProbe | RawProbe] = {
             spec.name: TopicProbe(self.node, spec, qos=deep_qos(spec),
-                                  decode=spec.contract is not None and spec.name not in self.FAST)
+                                  decode=spec.contract is not None)
             for spec in self.PROBED
         }
+        self.probes.update({spec.name: RawProbe(self.node, spec, deep_qos(spec))
+                            for spec in self.FAST})
         self._cmd_pub = self.node.create_publisher(
             topics.JUMP_COMMAND.msg_type, topics.JUMP_COMMAND.name, topics.JUMP_COMMAND.qos)
 
@@ -132,11 +155,11 @@ class PipelineObserver:
         return (f"test probes [{counts}]; test executor thread {'alive' if alive else 'DEAD'}; "
                 f"load average {load} on {os.cpu_count()} CPUs")
 
-    def decoded(self, spec) -> list[Any]:
-        """Every message of a probe as its contract dataclass, in arrival order."""
-        return [spec.contract.from_msg(r.msg) for r in list(self.probe(spec).received)]
+    def decoded(self, spec) -> list[tuple[int, Any]]:
+        """(receive time, contract value) of every message of a 1 kHz stream."""
+        return self.probes[spec.name].decoded()
 
-    def probe(self, spec) -> TopicProbe:
+    def probe(self, spec) -> Any:
         return self.probes[spec.name]
 
     def send(self, kind: JumpCommandKind) -> None:
@@ -226,15 +249,17 @@ def _phase_text(obs: PipelineObserver) -> str:
 
 @contextlib.contextmanager
 def ros_session_on(domain_id: int):
-    """A RosSession on domain_id with the network rule in os.environ for its lifetime (usable
-    from module-scoped fixtures, where monkeypatch is not available)."""
+    """A RosSession on domain_id (rclpy's EventsExecutor: the least CPU per message) with the
+    network rule in os.environ for its lifetime (usable from module-scoped fixtures, where
+    monkeypatch is not available)."""
     import pytest
+    from rclpy.experimental import EventsExecutor
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("ROS_DOMAIN_ID", str(domain_id))
         mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         mp.delenv("ROS_STATIC_PEERS", raising=False)
-        session = RosSession(domain_id)
+        session = RosSession(domain_id, executor_factory=EventsExecutor)
         try:
             yield session
         finally:
