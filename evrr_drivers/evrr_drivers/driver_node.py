@@ -37,6 +37,7 @@ commands are then ignored) and published on CURRENT_COMMAND for the recorder.
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 import math
 import sys
@@ -681,9 +682,15 @@ class DriverNode(EvrrNode):
         self._malformed = 0
         if cycle_hook is None:
             # With a hook the commands come from it (and we would only hear our own).
+            # Only the newest command counts (the slot keeps one): with the contract's depth
+            # 100 a lagging executor hands over stale commands oldest-first, every one late
+            # (measured, separate processes on a loaded 2-core host: p99 age 105 ms at depth
+            # 100, 5-16 ms at depth 1). Reliable like the publisher, so still compatible.
+            command_qos = copy.copy(topics.CURRENT_COMMAND.qos)
+            command_qos.depth = 1
             self.create_subscription(
                 topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name, self._on_command,
-                topics.CURRENT_COMMAND.qos)
+                command_qos)
         self.create_subscription(
             topics.DRIVE_REQUEST.msg_type, topics.DRIVE_REQUEST.name, self._on_request,
             topics.DRIVE_REQUEST.qos)

@@ -249,17 +249,16 @@ def _phase_text(obs: PipelineObserver) -> str:
 
 @contextlib.contextmanager
 def ros_session_on(domain_id: int):
-    """A RosSession on domain_id (rclpy's EventsExecutor: the least CPU per message) with the
-    network rule in os.environ for its lifetime (usable from module-scoped fixtures, where
-    monkeypatch is not available)."""
+    """A RosSession on domain_id with the network rule in os.environ for its lifetime (usable
+    from module-scoped fixtures, where monkeypatch is not available). The default executor:
+    rclpy's EventsExecutor blocks RosSession.create_node (add_node while spinning)."""
     import pytest
-    from rclpy.experimental import EventsExecutor
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("ROS_DOMAIN_ID", str(domain_id))
         mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         mp.delenv("ROS_STATIC_PEERS", raising=False)
-        session = RosSession(domain_id, executor_factory=EventsExecutor)
+        session = RosSession(domain_id)
         try:
             yield session
         finally:
