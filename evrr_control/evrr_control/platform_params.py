@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from evrr_msgs_py.params import ParamSpec, ParameterConfigError
+from evrr_msgs_py.params import ParameterConfigError, ParamSpec
 
 from .model.errors import ModelParameterError
 from .model.leg import Leg
