@@ -37,7 +37,6 @@ commands are then ignored) and published on CURRENT_COMMAND for the recorder.
 from __future__ import annotations
 
 import collections
-import copy
 import dataclasses
 import math
 import sys
@@ -72,7 +71,7 @@ from evrr_msgs_py.sim import SimTruth
 from evrr_msgs_py.stamps import time_from_ns
 from rclpy.parameter import Parameter
 
-from evrr_msgs_py import topics
+from evrr_msgs_py import qos, topics
 
 from .canopen_backend.config import CANOPEN_PARAM_SPECS
 from .command_slot import MAX_AGE_LIMIT, CommandSelector, CommandSlot, Outcome
@@ -682,15 +681,9 @@ class DriverNode(EvrrNode):
         self._malformed = 0
         if cycle_hook is None:
             # With a hook the commands come from it (and we would only hear our own).
-            # Only the newest command counts (the slot keeps one): with the contract's depth
-            # 100 a lagging executor hands over stale commands oldest-first, every one late
-            # (measured, separate processes on a loaded 2-core host: p99 age 105 ms at depth
-            # 100, 5-16 ms at depth 1). Reliable like the publisher, so still compatible.
-            command_qos = copy.copy(topics.CURRENT_COMMAND.qos)
-            command_qos.depth = 1
             self.create_subscription(
                 topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name, self._on_command,
-                command_qos)
+                qos.COMMAND_INTAKE)
         self.create_subscription(
             topics.DRIVE_REQUEST.msg_type, topics.DRIVE_REQUEST.name, self._on_request,
             topics.DRIVE_REQUEST.qos)

@@ -24,6 +24,16 @@ COMMAND_STREAM = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+# The driver's own intake of the command stream: only the newest command counts, so a lagging
+# executor must not hand over stale commands oldest-first (measured, separate processes on a
+# loaded 2-core host: p99 command age 105 ms at depth 100, 5-16 ms at depth 1). Reliable like
+# the publisher, so it matches COMMAND_STREAM.
+COMMAND_INTAKE = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 # Derived 1 kHz quantities for display: a dropped sample is harmless (sensor-data style).
 SENSOR_DATA = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,

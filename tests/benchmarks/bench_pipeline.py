@@ -77,6 +77,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from evrr_drivers.launcher import STOP_ORDER
 
 REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
@@ -92,7 +93,6 @@ TAIL_S = 1.2  # after the jump: one more /diagnostics from every node
 DIAG_WAIT_S = 5.0  # longest extension of the window until two statuses of each node are in
 RT_PATH_NODES = ("jump_pipeline", "driver_node", "jump_controller")  # --rt-threads targets
 OVERRIDE_NODES = ("driver_node", "jump_controller", "monitor")
-STOP_ORDER = ("jump_controller", "driver_node", "jump_pipeline", "monitor")
 DRIVER_LOOP_DIAG = "evrr/driver_loop"
 DRIVER_WATCHDOG_DIAG = "evrr/driver_watchdog"
 MONITOR_DIAG = "evrr/monitor"

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from evrr_drivers.launcher import STOP_ORDER
 from rclpy.qos import HistoryPolicy, QoSProfile
 
 from evrr_msgs_py import JumpCommand, JumpCommandKind, JumpPhase, PhaseTransition, topics
@@ -32,7 +33,6 @@ from evrr_msgs_py import JumpCommand, JumpCommandKind, JumpPhase, PhaseTransitio
 from .ros_processes import NodeProcess, RosSession, TopicProbe
 
 PERIOD_NS = 1_000_000  # control_rate_hz = 1000 (config/driver.yaml)
-STOP_ORDER = ("jump_controller", "driver_node", "jump_pipeline", "monitor")
 JUMP_SEQUENCE = [JumpPhase.IDLE, JumpPhase.POSITIONING, JumpPhase.READY, JumpPhase.BURST,
                  JumpPhase.FLIGHT, JumpPhase.LANDING, JumpPhase.DONE]
 MONITOR_DIAG = "evrr/monitor"

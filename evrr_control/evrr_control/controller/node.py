@@ -71,9 +71,12 @@ class JumpControllerNode(EvrrNode):
         self._last_rx = time.monotonic()
         self._bad_states = 0
         self._effects: collections.deque[StepOutput] = collections.deque()
+        self._effects_ready = None
         if composed:
-            # The loop thread only enqueues; this timer publishes transitions and requests.
-            self.create_timer(0.002, self._drain_effects)
+            # The loop thread only enqueues and triggers; the executor publishes. A guard
+            # condition wakes it only when there is something to publish (a polling timer would
+            # contend for the GIL with the 1 kHz loop all the time).
+            self._effects_ready = self.create_guard_condition(self._drain_effects)
         else:
             self._subscribe(MOTOR_STATE, self._on_motor_state)
         self._subscribe(DRIVE_STATUS, self._on_drive_status)
@@ -119,6 +122,7 @@ class JumpControllerNode(EvrrNode):
             self._last_rx = time.monotonic()
             if out.transition is not None or out.drive_request is not None:
                 self._effects.append(out)
+                self._effects_ready.trigger()
 
         return make_cycle_hook(self.machine, on_output=on_output)
 
