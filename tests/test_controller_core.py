@@ -171,6 +171,16 @@ def test_position_requests_enable_and_waits_for_the_drive():
     assert enabled.iq_command > 10.0  # the load is now held (feed-forward)
 
 
+def test_position_before_any_motor_state_is_rejected():
+    s = Stream()
+    res = s.cmd(P)
+    assert not res.accepted and "no motor state received yet" in res.reason
+    assert res.transition is None and res.drive_request is None
+    assert s.phase is JumpPhase.IDLE
+    s.step(-2.27, status=DISABLED)
+    assert s.cmd(P).accepted
+
+
 def test_enable_timeout_faults():
     s = Stream(enable_timeout=0.01)
     s.step(-2.27, status=DISABLED)

@@ -185,6 +185,7 @@ def test_abort_and_reset_over_the_topics(controller):
     q0 = s.cfg["q2_0"]
     s.wait_phase(JumpPhase.IDLE)
     s.status(DriveState.OPERATION_ENABLED)
+    assert s.state(q0) == 0.0  # a state first: 'position' needs a known joint angle
     s.command(JumpCommand(JumpCommandKind.POSITION).to_msg().data)
     s.wait_phase(JumpPhase.POSITIONING)
     for _ in range(200):

@@ -77,6 +77,8 @@ def test_stats_window_percentiles_and_counts(lateness, capacity, data):
     assert s.period_max_us == pytest.approx(held_periods.max() / 1e3)
     assert s.period_min_us == pytest.approx(held_periods.min() / 1e3)
     assert s.period_std_us == pytest.approx(held_periods.std() / 1e3, abs=1e-6)
+    # Long periods (stamp gaps the loop leaves in its stream) are counted over all cycles.
+    assert s.long_periods == int((periods > 2 * PERIOD).sum())
 
 
 def test_stats_last_n_window_is_the_newest_cycles():

@@ -571,6 +571,7 @@ def diagnostics_array(
             _kv("lateness_max_total_us", s.lateness_max_total_us),
             _kv("work_p50_us", s.work_p50_us), _kv("work_max_us", s.work_max_us),
             _kv("overruns", s.overruns), _kv("skipped_cycles", s.skipped_cycles),
+            _kv("long_periods", s.long_periods),
             _kv("gc_collections", s.gc_collections), _kv("gc_pause_max_us", s.gc_pause_max_us),
             _kv("commands_on_time", c.on_time), _kv("commands_late", c.late),
             _kv("commands_late_applied", c.late_applied),

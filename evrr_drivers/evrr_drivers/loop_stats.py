@@ -8,7 +8,9 @@ Definitions (all times on the monotonic clock, ns):
 - lateness of cycle n: wake-up time - deadline n (>= 0 up to clock read noise);
 - period of cycle n: wake-up n - wake-up n-1;
 - overrun: cycle n's work ended after deadline n+1, so cycle n+1 cannot start on time;
-- skipped: deadlines dropped after the loop fell more than one whole period behind.
+- skipped: deadlines dropped after the loop fell more than one whole period behind;
+- long period: wake-up to wake-up over two periods, a gap the loop itself leaves in the
+  stamps of what it publishes (a late wake-up or dropped deadlines).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ class TimingSummary:
     work_max_us: float
     overruns: int
     skipped_cycles: int
+    long_periods: int
     gc_collections: int
     gc_pause_max_us: float
 
@@ -65,6 +68,7 @@ class LoopStats:
         self.cycles = 0
         self.overruns = 0
         self.skipped_cycles = 0
+        self.long_periods = 0
         self.lateness_max_ns = 0
         self.gc_collections = 0
         self.gc_pause_max_ns = 0
@@ -77,7 +81,10 @@ class LoopStats:
         self._lateness[i] = late
         self._work[i] = end_ns - wake_ns
         # The first cycle has no predecessor: store the nominal period, not a bogus gap.
-        self._period[i] = wake_ns - self._prev_wake_ns if self.cycles else self.period_ns
+        period = wake_ns - self._prev_wake_ns if self.cycles else self.period_ns
+        self._period[i] = period
+        if period > 2 * self.period_ns:
+            self.long_periods += 1
         self._prev_wake_ns = wake_ns
         if late > self.lateness_max_ns:
             self.lateness_max_ns = late
@@ -111,7 +118,7 @@ class LoopStats:
             return TimingSummary(
                 self.cycles, 0, zero, zero, zero, zero, zero, zero, zero, zero,
                 self.lateness_max_ns / 1e3, zero, zero, self.overruns, self.skipped_cycles,
-                self.gc_collections, self.gc_pause_max_ns / 1e3,
+                self.long_periods, self.gc_collections, self.gc_pause_max_ns / 1e3,
             )
         p50, p99, p999 = np.percentile(lateness, [50.0, 99.0, 99.9])
         return TimingSummary(
@@ -130,6 +137,7 @@ class LoopStats:
             work_max_us=float(work.max()) / 1e3,
             overruns=self.overruns,
             skipped_cycles=self.skipped_cycles,
+            long_periods=self.long_periods,
             gc_collections=self.gc_collections,
             gc_pause_max_us=self.gc_pause_max_ns / 1e3,
         )

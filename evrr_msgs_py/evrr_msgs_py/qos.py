@@ -9,16 +9,28 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
-# The driver's state stream: the source of truth the recorder must hold completely.
+# The driver's state stream: the source of truth the recorder must hold completely. A reliable
+# keep-last writer overwrites samples a slow reader has not acknowledged, so the writer keeps
+# 1 s of history (measured at load 6-8 on 2 cores with 100: 2 and once 495 of ~2600 samples
+# lost by the recorder, the same stamps on every stream of the driver).
 STATE_STREAM = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=100,
+    depth=1000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-# Commands answering a state: the newest wins, but every one is recorded, so reliable with
-# 100 ms of history for a recorder that falls behind.
+# Commands answering a state: the newest wins, but every one is recorded, so reliable with the
+# same 1 s of history for a recorder that falls behind.
 COMMAND_STREAM = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# The controller's intake of the state stream: every state in order (take-off is detected on
+# the sample), but a controller more than 100 ms behind drops the oldest instead of answering
+# ever older states the driver would discard anyway.
+STATE_INTAKE = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=100,
     reliability=ReliabilityPolicy.RELIABLE,

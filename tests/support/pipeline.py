@@ -353,6 +353,14 @@ def max_gap_cycles(stamps: np.ndarray) -> tuple[float, int]:
     return float(gaps.max()), int((gaps > 2.0).sum())
 
 
+def loop_explains_gaps(loop: dict, gaps_over_two: int) -> bool:
+    """Whether the driver loop's own timing (its diagnostics) accounts for the stamp gaps over
+    two cycles seen in a run: a sample is stamped with its cycle's wake time, so every such gap
+    is a wake-up-to-wake-up period over two cycles, which the loop counts (long_periods, since
+    its start). False when the loop reported nothing."""
+    return gaps_over_two <= int(loop.get("long_periods") or 0)
+
+
 # --------------------------------------------------------------------------- the model
 class PlatformModel:
     """The knee and the jump settings the nodes are configured with (config/*.yaml)."""

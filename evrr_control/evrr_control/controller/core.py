@@ -182,6 +182,11 @@ class JumpStateMachine:
             if phase is not JumpPhase.IDLE:
                 return CommandResult(kind, False, f"'position' is accepted only in idle "
                                                   f"(phase is {phase.value})")
+            if stamp is None:
+                # Nothing to position from: the joint angle is unknown and the stale-state
+                # watchdog would fault the moment the drive is enabled.
+                return CommandResult(kind, False, "no motor state received yet: the joint "
+                                                  "angle is unknown (is the driver running?)")
             drive = self._drive
             if drive is not None and drive.state in _DRIVE_FAULT_STATES:
                 return CommandResult(kind, False, f"drive reports {drive.state.value} "

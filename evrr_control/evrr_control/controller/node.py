@@ -44,6 +44,8 @@ from evrr_msgs_py.topics import (
     TopicSpec,
 )
 
+from evrr_msgs_py import qos
+
 from .config import NODE_NAME
 from .core import StepOutput, make_cycle_hook
 from .factory import ALL_PARAM_SPECS, build_state_machine
@@ -78,7 +80,9 @@ class JumpControllerNode(EvrrNode):
             # contend for the GIL with the 1 kHz loop all the time).
             self._effects_ready = self.create_guard_condition(self._drain_effects)
         else:
-            self._subscribe(MOTOR_STATE, self._on_motor_state)
+            # The contract's intake profile, not the stream's: see qos.STATE_INTAKE.
+            self.create_subscription(MOTOR_STATE.msg_type, MOTOR_STATE.name,
+                                     self._on_motor_state, qos.STATE_INTAKE)
         self._subscribe(DRIVE_STATUS, self._on_drive_status)
         self._subscribe(JUMP_COMMAND, self._on_jump_command)
         # The driver has its own (faster) command watchdog; this one catches a dead state stream.
