@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from evrr_msgs_py.jump import JumpPhase, PhaseTransition
 
 from evrr_msgs_py import topics
 from tests.support.contract_traffic import sample_value
@@ -168,3 +169,25 @@ def test_domain_allocator_never_repeats_and_stays_in_range() -> None:
     with pytest.raises(ValueError, match=r"0\.\.232"):
         DomainAllocator(230, 4)
     assert DomainAllocator.from_env({"EVRR_TEST_DOMAIN_BASE": "60"}).count == 232 - 60 + 1
+
+
+def test_a_probe_reports_a_message_that_breaks_the_contract(ros_session) -> None:
+    """A malformed message fails the waiting test with its cause, and the session's spin
+    thread keeps serving the other probes (an escaping callback exception would end it)."""
+    node = ros_session.create_node("probe_contract_check")
+    motor = TopicProbe(node, topics.MOTOR_STATE)
+    phase = TopicProbe(node, topics.JUMP_PHASE)
+    pub = node.create_publisher(topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name,
+                                topics.MOTOR_STATE.qos)
+    assert wait_until(lambda: pub.get_subscription_count() >= 1, 10.0)
+    bad = topics.MOTOR_STATE.msg_type()
+    bad.position = [1.0, 2.0]  # the contract's MotorState holds exactly one joint
+    pub.publish(bad)
+    with pytest.raises(AssertionError, match=r"MotorState\.position must hold exactly one value"):
+        motor.wait_count(1, timeout=10.0)
+    assert not motor.received
+    # The spin thread survived: another probe still receives.
+    latched = node.create_publisher(topics.JUMP_PHASE.msg_type, topics.JUMP_PHASE.name,
+                                    topics.JUMP_PHASE.qos)
+    latched.publish(PhaseTransition(JumpPhase.IDLE, JumpPhase.IDLE, "probe check", 1).to_msg())
+    assert phase.wait_count(1, timeout=10.0)

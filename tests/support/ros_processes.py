@@ -166,6 +166,7 @@ class TopicProbe:
     def __init__(self, node, spec, qos=None, decode: bool = True) -> None:
         self.spec = spec
         self.received: list[Received] = []
+        self.decode_errors: list[str] = []
         self._decode = decode and spec.contract is not None
         self._cond = threading.Condition()
         self.subscription = node.create_subscription(
@@ -173,7 +174,15 @@ class TopicProbe:
         )
 
     def _on_msg(self, msg) -> None:
-        value = self.spec.contract.from_msg(msg) if self._decode else None
+        try:
+            value = self.spec.contract.from_msg(msg) if self._decode else None
+        except Exception as exc:
+            # An exception escaping a callback would end the session's spin thread and every
+            # probe with it; the test that waits on this probe fails with the cause instead.
+            with self._cond:
+                self.decode_errors.append(f"{type(exc).__name__}: {exc}")
+                self._cond.notify_all()
+            return
         with self._cond:
             self.received.append(Received(time.monotonic_ns(), msg, value))
             self._cond.notify_all()
@@ -183,10 +192,16 @@ class TopicProbe:
             return [r.value for r in self.received]
 
     def wait_for(self, predicate: Callable[[list[Received]], bool], timeout: float) -> bool:
-        """Block until predicate(received so far) is true or timeout [s]; return the result."""
+        """Block until predicate(received so far) is true or timeout [s]; return the result.
+        Raises AssertionError once a message on the topic failed to decode."""
         deadline = time.monotonic() + timeout
         with self._cond:
             while not predicate(self.received):
+                if self.decode_errors:
+                    raise AssertionError(
+                        f"{len(self.decode_errors)} message(s) on {self.spec.name} failed to "
+                        f"decode as the contract's {self.spec.contract.__name__}: "
+                        f"{self.decode_errors[0]}")
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return False
