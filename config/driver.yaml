@@ -12,6 +12,7 @@ driver_node:
     command_nan_policy: safe_stop   # NaN/inf command: safe_stop | reject (drop, count; previous stays in force)
     command_max_age_cycles: 1       # [1, 63]; 1 = only a command answering the previous cycle's state is applied, older ones are counted late and dropped
     sched_priority: 50              # [0, 99] SCHED_FIFO priority of the loop thread; 0 = don't ask; warns if not permitted
+    executor_sched_priority: 40     # [0, 98], below sched_priority: SCHED_FIFO for the process's other threads (executor, middleware), so a preempted GIL holder cannot stall the loop; 0 (or sched_priority 0) = leave them
     cpu_affinity: [-1]              # CPUs for the loop thread, e.g. [1]; [-1] (or []) = no pinning; warns if not permitted
     lock_memory: true               # mlockall(MCL_CURRENT|MCL_FUTURE); warns if not permitted
     spin_us: 0                      # [0, 200] us: wake early and busy-wait to the deadline (CPU for jitter)

@@ -15,6 +15,7 @@ import fcntl
 import itertools
 import math
 import os
+import re
 import subprocess
 import threading
 import time
@@ -652,6 +653,32 @@ SIM_FAST = {"sim.current_loop_tau": 1e-6}
 TOLERANT = {"command_max_age_cycles": 63, "watchdog_ms": 100.0}
 
 
+def test_node_runs_its_other_threads_fifo_below_the_loop(topic_rig):
+    """executor_sched_priority as shipped (40): with the loop at SCHED_FIFO 50, no thread of
+    driver_node is left at SCHED_OTHER (executor, Fast DDS receive threads), none above 40
+    but the loop's."""
+    rig = topic_rig()
+    out = rig.proc.output()
+    if "not permitted" in out:
+        pytest.skip(f"SCHED_FIFO not permitted on this machine:\n{out}")
+    pid = rig.proc.proc.pid
+    policies = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(ProcessLookupError):
+            tid = int(task.name)
+            policies[(tid, (task / "comm").read_text().strip())] = (
+                os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+    loop = [k for k, v in policies.items() if v == (os.SCHED_FIFO, 50)]
+    served = [k for k, v in policies.items() if v == (os.SCHED_FIFO, 40)]
+    assert len(loop) == 1, policies
+    assert len(served) == len(policies) - 1 and any(n.startswith("dds.") for _, n in served), \
+        policies
+    # Threads started later by a raised thread inherit its policy: the count logged at start
+    # may be lower than what is there now.
+    logged = re.search(r"other threads: (\d+) at 40", out)
+    assert logged and 0 < int(logged.group(1)) <= len(served), out
+
+
 def test_node_sim_rate_enable_sequence_and_no_current_before_enable(topic_rig):
     rig = topic_rig(**SIM_FAST)
     first = rig.wait_status(lambda s: True)
@@ -1001,6 +1028,7 @@ BAD_CONFIGS = [
     ({"control_rate_hz": 100, "watchdog_ms": 5.0}, "watchdog_ms"),
     ({"iq_limit_a": 1000.0}, "iq_limit_a"),
     ({"cpu_affinity": [-3]}, "cpu_affinity"),
+    ({"sched_priority": 30, "executor_sched_priority": 40}, "must be below sched_priority (30)"),
     ({"no_such_parameter": 1}, "no_such_parameter"),
     ({"sim.q2_0": 0.5}, "sim.q2_0"),
     ({"executor": "multi"}, "executor"),

@@ -7,6 +7,7 @@ from __future__ import annotations
 import gc
 import itertools
 import math
+import os
 import sys
 import threading
 import time
@@ -329,6 +330,13 @@ def test_rt_settings_validation_names_the_field():
         RtSettings(0)
     with pytest.raises(RtSetupError, match="cpu_affinity"):
         RtSettings(PERIOD, cpu_affinity=(-2,))
+    with pytest.raises(RtSetupError, match=r"executor_sched_priority \(50\) must be below "
+                                           r"sched_priority \(50\)"):
+        RtSettings(PERIOD, sched_priority=50, executor_sched_priority=50)
+    with pytest.raises(RtSetupError, match="executor_sched_priority must be in"):
+        RtSettings(PERIOD, sched_priority=99, executor_sched_priority=99)
+    # Without a FIFO loop there is nothing to serve: accepted, and not applied (below).
+    assert RtSettings(PERIOD, sched_priority=0, executor_sched_priority=40)
 
 
 def test_parse_affinity():
@@ -420,3 +428,40 @@ def test_unpermitted_realtime_settings_warn_instead_of_failing():
     loop.join(5.0)
     assert loop.error is None and loop.stats.cycles == 5
     assert any("cpu_affinity" in w for w in report.warnings)
+
+
+def _policy(tid: int) -> tuple[int, int]:
+    return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+
+
+def test_loop_raises_the_other_threads_while_it_runs_and_sets_them_back():
+    """executor_sched_priority: every SCHED_OTHER thread of the process (here the test's own
+    and a waiting helper, in the node the executor and the middleware's) runs SCHED_FIFO at
+    that priority while the FIFO loop runs, and is back to SCHED_OTHER after stop()."""
+    release = threading.Event()
+    helper = threading.Thread(target=release.wait, daemon=True)
+    helper.start()
+    me, other = threading.get_native_id(), helper.native_id
+    assert _policy(me)[0] == _policy(other)[0] == os.SCHED_OTHER
+    loop = PeriodicLoop(lambda d, w: None,
+                        RtSettings(PERIOD, sched_priority=50, executor_sched_priority=40))
+    try:
+        report = loop.start()
+        if not report.sched_fifo:
+            pytest.skip(f"SCHED_FIFO not permitted here: {report.warnings}")
+        assert report.others_fifo >= 2, report
+        assert _policy(me) == _policy(other) == (os.SCHED_FIFO, 40)
+    finally:
+        loop.stop()
+        release.set()
+    assert _policy(me) == (os.SCHED_OTHER, 0)
+    helper.join(5.0)
+
+
+def test_other_threads_are_left_alone_without_a_fifo_loop():
+    loop = PeriodicLoop(lambda d, w: None,
+                        RtSettings(PERIOD, sched_priority=0, executor_sched_priority=40),
+                        max_cycles=5)
+    report = loop.start()
+    loop.join(5.0)
+    assert report.others_fifo == 0 and _policy(threading.get_native_id())[0] == os.SCHED_OTHER

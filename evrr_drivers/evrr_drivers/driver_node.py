@@ -114,6 +114,10 @@ DRIVER_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec("sched_priority", 50,
               "SCHED_FIFO priority of the loop thread (0: don't ask; warns if not permitted)",
               min=0, max=99),
+    ParamSpec("executor_sched_priority", 40,
+              "SCHED_FIFO priority of the process's other threads (executor, middleware), "
+              "below sched_priority: a GIL holder preempted by other programs stalls the loop "
+              "(0 or sched_priority 0: leave them alone)", min=0, max=98),
     ParamSpec("cpu_affinity", list(NO_AFFINITY),
               "CPUs the loop thread may run on ([-1]: no pinning; warns if not permitted)"),
     ParamSpec("lock_memory", True, "mlockall the process (warns if not permitted)"),
@@ -191,6 +195,7 @@ class DriverConfig:
                 cpu_affinity=parse_affinity(values["cpu_affinity"]),
                 lock_memory=bool(values["lock_memory"]),
                 spin_ns=int(values["spin_us"]) * 1000,
+                executor_sched_priority=int(values["executor_sched_priority"]),
             )
         except RtSetupError as exc:
             raise ParameterConfigError(f"node '{NODE_NAME}': {exc}") from exc
@@ -702,7 +707,8 @@ class DriverNode(EvrrNode):
             logger.warning(warning)
         logger.info(
             f"loop running: {1e9 / config.period_ns:g} Hz, backend {config.backend}, "
-            f"SCHED_FIFO {config.rt.sched_priority if report.sched_fifo else 'off'}, "
+            f"SCHED_FIFO {config.rt.sched_priority if report.sched_fifo else 'off'} "
+            f"(other threads: {report.others_fifo} at {config.rt.executor_sched_priority}), "
             f"affinity {list(report.affinity) or 'none'}, memory locked "
             f"{str(report.memory_locked).lower()}, watchdog {config.watchdog_ns / 1e6:g} ms, "
             f"iq_limit {config.iq_limit_a:g} A; drive disabled until an 'enable' request"

@@ -16,7 +16,13 @@ Real-time set-up, each step warning (never failing) where not permitted:
   young-generation collections itself right after a cycle, only when at least half a period of
   slack remains, and a full one rarely. Restored when the loop stops;
 - sys.setswitchinterval(switch_interval_s): CPython's default 5 ms GIL switch interval would let
-  any other thread of the process (the executor) hold the loop back by whole cycles.
+  any other thread of the process (the executor) hold the loop back by whole cycles;
+- SCHED_FIFO at `executor_sched_priority` (below the loop's; only when the loop itself is FIFO)
+  for the process's other SCHED_OTHER threads (the rclpy executor, the middleware's, the CAN
+  bus notifier), set back when the loop stops: a thread the machine's
+  other programs preempt while it holds the GIL stalls the loop for as long as it stays off
+  the CPU (measured, composed pipeline beside two busy processes on 2 cores: 102 and 161
+  skipped cycles in 2 x 10 s with them at normal priority, 34 and 26 at FIFO 40).
 """
 
 from __future__ import annotations
@@ -75,6 +81,8 @@ class RtSettings:
     spin_ns: int = 0  # wake this early and busy-wait to the deadline (0 = pure sleep)
     switch_interval_s: float = 0.0005
     manage_gc: bool = True
+    # SCHED_FIFO for the process's other threads, with a FIFO loop only; 0 = leave them
+    executor_sched_priority: int = 0
 
     def __post_init__(self) -> None:
         if self.period_ns <= 0:
@@ -83,6 +91,14 @@ class RtSettings:
             raise RtSetupError(f"sched_priority must be in [0, 99], got {self.sched_priority}")
         if any(c < 0 for c in self.cpu_affinity):
             raise RtSetupError(f"cpu_affinity entries must be >= 0, got {list(self.cpu_affinity)}")
+        if not 0 <= self.executor_sched_priority <= 98:
+            raise RtSetupError(
+                f"executor_sched_priority must be in [0, 98], got {self.executor_sched_priority}")
+        if 0 < self.sched_priority <= self.executor_sched_priority:
+            # At or above the loop they would preempt it instead of serving it.
+            raise RtSetupError(
+                f"executor_sched_priority ({self.executor_sched_priority}) must be below "
+                f"sched_priority ({self.sched_priority}), or 0")
         if not 0 <= self.spin_ns < self.period_ns:
             raise RtSetupError(f"spin_ns must be in [0, period), got {self.spin_ns}")
         if not 0.0 < self.switch_interval_s <= 0.005:
@@ -133,6 +149,7 @@ class RtReport:
     memory_locked: bool = False
     timer_slack_set: bool = False
     clock_nanosleep: bool = False
+    others_fifo: int = 0  # the process's other threads raised to executor_sched_priority
 
 
 def _set_timer_slack(report: RtReport) -> None:
@@ -167,6 +184,42 @@ def apply_thread_settings(settings: RtSettings, report: RtReport) -> None:
                 f"SCHED_FIFO priority {settings.sched_priority} not permitted ({exc}); "
                 "running at normal priority (grant CAP_SYS_NICE or an rtprio limit)"
             )
+
+
+def _thread_ids(pid: int) -> list[int]:
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return []
+
+
+def raise_other_threads(priority: int, pid: int | None = None) -> tuple[list[int], list[str]]:
+    """SCHED_FIFO `priority` for every SCHED_OTHER thread of process `pid` (this one by
+    default). Returns (the thread ids changed, warnings for those not permitted)."""
+    changed: list[int] = []
+    refused: list[str] = []
+    for tid in _thread_ids(os.getpid() if pid is None else pid):
+        try:
+            if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+                continue
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            changed.append(tid)
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+        except OSError as exc:
+            refused.append(f"{tid}: {exc.strerror}")
+    warnings = [f"SCHED_FIFO {priority} for the process's other threads not permitted "
+                f"({', '.join(refused)}); a preempted GIL holder can stall the loop"] if refused else []
+    return changed, warnings
+
+
+def restore_threads(tids: Sequence[int]) -> None:
+    """Back to SCHED_OTHER (threads that ended meanwhile are skipped)."""
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            continue
 
 
 def lock_memory(report: RtReport) -> bool:
@@ -238,6 +291,7 @@ class PeriodicLoop:
         self._stop = False
         self._ready = threading.Event()
         self._thread: threading.Thread | None = None
+        self._raised: list[int] = []  # other threads set to SCHED_FIFO by start()
 
     # -- control (any thread) -------------------------------------------------------------
     def start(self, timeout_s: float = 5.0) -> RtReport:
@@ -247,12 +301,20 @@ class PeriodicLoop:
         self._thread.start()
         if not self._ready.wait(timeout_s):
             raise RuntimeError(f"loop thread did not start within {timeout_s} s")
+        s = self.settings
+        if s.executor_sched_priority and self.report.sched_fifo and self.error is None:
+            # The loop thread is FIFO already, so it is not among the SCHED_OTHER ones.
+            self._raised, warnings = raise_other_threads(s.executor_sched_priority)
+            self.report.others_fifo = len(self._raised)
+            self.report.warnings.extend(warnings)
         return self.report
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop = True
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout_s)
+        restore_threads(self._raised)
+        self._raised = []
 
     def join(self, timeout_s: float | None = None) -> None:
         if self._thread is not None:

@@ -49,7 +49,10 @@ side. recommendation: fewer missed commands (to 0.1 %), then the lower state_to_
 
 --rt-threads PRIO is an experiment: every SCHED_OTHER thread of the driver and controller
 processes gets SCHED_FIFO PRIO (the driver's loop thread has its own priority, 50), to see
-whether the loop's stalls under load come from a GIL holder preempted by other programs.
+whether the loop's stalls under load come from a GIL holder preempted by other programs. The
+driver now does this for its own process (driver_node executor_sched_priority, 40 as shipped;
+compare with --set driver_node:executor_sched_priority=0); the flag still reaches the
+separate-process controller.
 
 Network rule: every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the benchmark's
 own ROS_DOMAIN_ID (--domain, default $EVRR_BENCH_DOMAIN_ID or 180).
@@ -132,19 +135,12 @@ def fifo_threads(pid: int) -> int:
 
 def make_threads_fifo(pid: int, priority: int) -> int:
     """Experiment (--rt-threads): SCHED_FIFO `priority` for every SCHED_OTHER thread of a
-    process we started, so that a thread holding the GIL is not preempted by the machine's
-    other load while the FIFO loop thread waits for it. Returns the threads changed."""
-    changed = 0
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            text = (task / "stat").read_text()
-            if int(text[text.rindex(")") + 2:].split()[38]) != 0:
-                continue
-            os.sched_setscheduler(int(task.name), os.SCHED_FIFO, os.sched_param(priority))
-            changed += 1
-        except (OSError, ValueError):  # thread ended, or not permitted
-            continue
-    return changed
+    process we started (what driver_node's executor_sched_priority does for its own process),
+    so that a thread holding the GIL is not preempted by the machine's other load while the
+    FIFO loop thread waits for it. Returns the threads changed."""
+    from evrr_drivers.rt_loop import raise_other_threads
+
+    return len(raise_other_threads(priority, pid)[0])
 
 
 def system_cpu() -> tuple[float, float]:
