@@ -60,3 +60,9 @@ jump_controller:
 
     # Watchdog.
     stale_state_ms: 50.0             # ms without a motor state (or between two stamps)
+
+    # The process (not the jump): SCHED_FIFO for this node's threads when it runs on its own,
+    # below the driver loop's 50, so a preempted GIL holder does not delay the answers (README,
+    # "Real-time set-up"). Composed, the driver's executor_sched_priority applies. 0 = leave
+    # the threads alone.
+    executor_sched_priority: 40      # [0, 98]

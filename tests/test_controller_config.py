@@ -12,6 +12,7 @@ import pytest
 import yaml
 from evrr_control.controller import (
     CONTROLLER_PARAM_SPECS,
+    PROCESS_PARAM_SPECS,
     JumpConfig,
     load_config,
     validate_config,
@@ -41,17 +42,18 @@ def test_table_and_dataclass_agree():
     assert set(fields) == set(names)
     assert all(fields[s.name] == s.default for s in CONTROLLER_PARAM_SPECS)
     assert all(s.description for s in CONTROLLER_PARAM_SPECS)
-    # The node declares its own table and the shared model table, without clashes.
+    # The node declares its own tables and the shared model table, without clashes.
     assert len({s.name for s in ALL_PARAM_SPECS}) == len(CONTROLLER_PARAM_SPECS) + len(
-        MODEL_PARAM_SPECS)
+        PROCESS_PARAM_SPECS) + len(MODEL_PARAM_SPECS)
 
 
 def test_params_file_validates_against_the_table_and_holds_every_parameter():
     values = file_values()
-    check_mapping(CONTROLLER_PARAM_SPECS, values, str(CONTROLLER_FILE))
-    assert set(values) == {s.name for s in CONTROLLER_PARAM_SPECS}
+    node_specs = [*CONTROLLER_PARAM_SPECS, *PROCESS_PARAM_SPECS]
+    check_mapping(node_specs, values, str(CONTROLLER_FILE))
+    assert set(values) == {s.name for s in node_specs}
     # The file documents the defaults: a reader of either sees the same numbers.
-    for spec in CONTROLLER_PARAM_SPECS:
+    for spec in node_specs:
         assert values[spec.name] == pytest.approx(spec.default), spec.name
     cfg = load_config(values, PLATFORM)
     assert cfg.iq_peak == 92.0 and cfg.q2_0 == pytest.approx(math.radians(-130), abs=2e-3)

@@ -10,6 +10,7 @@ published but zero commands, the drive requests, exit 0 on SIGINT.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from evrr_msgs_py.drive import DriveRequestKind, DriveState, DriveStatus, MotorS
 from evrr_msgs_py.jump import JumpCommand, JumpCommandKind, JumpPhase
 
 from evrr_msgs_py import topics
-from tests.support.ros_processes import VENV_BIN, TopicProbe, wait_until
+from tests.support.ros_processes import VENV_BIN, TopicProbe, thread_policies, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -202,3 +203,16 @@ def test_abort_and_reset_over_the_topics(controller):
     kinds = [r.kind for r in s.requests.values()]
     assert kinds == [DriveRequestKind.ENABLE, DriveRequestKind.QUICK_STOP,
                      DriveRequestKind.DISABLE]
+
+
+def test_a_separate_controller_runs_its_threads_fifo_40(controller):
+    """executor_sched_priority as shipped: every thread of the jump_controller process (the
+    executor, Fast DDS's) at SCHED_FIFO 40, below the driver loop's 50."""
+    s = controller
+    assert s.proc.wait_for_output("jump controller ready", 10.0), s.proc.output()
+    out = s.proc.output()
+    if "not permitted" in out:
+        pytest.skip(f"SCHED_FIFO not permitted on this machine:\n{out}")
+    policies = thread_policies(s.proc.proc.pid)
+    assert policies and all(v == (os.SCHED_FIFO, 40) for v in policies.values()), policies
+    assert any(name.startswith("dds.") for _, name in policies), policies

@@ -61,6 +61,7 @@ from tests.support.ros_processes import (
     RosSession,
     TopicProbe,
     ros_env,
+    thread_policies,
     wait_until,
 )
 
@@ -661,13 +662,7 @@ def test_node_runs_its_other_threads_fifo_below_the_loop(topic_rig):
     out = rig.proc.output()
     if "not permitted" in out:
         pytest.skip(f"SCHED_FIFO not permitted on this machine:\n{out}")
-    pid = rig.proc.proc.pid
-    policies = {}
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        with contextlib.suppress(ProcessLookupError):
-            tid = int(task.name)
-            policies[(tid, (task / "comm").read_text().strip())] = (
-                os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+    policies = thread_policies(rig.proc.proc.pid)
     loop = [k for k, v in policies.items() if v == (os.SCHED_FIFO, 50)]
     served = [k for k, v in policies.items() if v == (os.SCHED_FIFO, 40)]
     assert len(loop) == 1, policies

@@ -12,7 +12,7 @@ import re
 import sys
 from pathlib import Path
 
-from evrr_control.controller.config import CONTROLLER_PARAM_SPECS
+from evrr_control.controller.config import CONTROLLER_PARAM_SPECS, PROCESS_PARAM_SPECS
 from evrr_control.monitor.node import MONITOR_PARAM_SPECS
 from evrr_control.platform_params import MODEL_PARAM_SPECS
 from evrr_msgs_py.params import markdown_table
@@ -25,7 +25,8 @@ END = "<!-- end of parameter tables -->"
 SECTIONS = (
     ("Shared knee model (`/**`, config/platform_1dof.yaml)", MODEL_PARAM_SPECS),
     ("driver_node (config/driver.yaml)", NODE_PARAM_SPECS),
-    ("jump_controller (config/jump_controller.yaml)", CONTROLLER_PARAM_SPECS),
+    ("jump_controller (config/jump_controller.yaml)",
+     [*CONTROLLER_PARAM_SPECS, *PROCESS_PARAM_SPECS]),
     ("monitor (config/monitor.yaml)", MONITOR_PARAM_SPECS),
 )
 

@@ -37,6 +37,8 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from evrr_msgs_py.sched import raise_threads, restore_threads
+
 from .loop_stats import LoopStats
 
 CLOCK_MONOTONIC = 1
@@ -186,42 +188,6 @@ def apply_thread_settings(settings: RtSettings, report: RtReport) -> None:
             )
 
 
-def _thread_ids(pid: int) -> list[int]:
-    try:
-        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        return []
-
-
-def raise_other_threads(priority: int, pid: int | None = None) -> tuple[list[int], list[str]]:
-    """SCHED_FIFO `priority` for every SCHED_OTHER thread of process `pid` (this one by
-    default). Returns (the thread ids changed, warnings for those not permitted)."""
-    changed: list[int] = []
-    refused: list[str] = []
-    for tid in _thread_ids(os.getpid() if pid is None else pid):
-        try:
-            if os.sched_getscheduler(tid) != os.SCHED_OTHER:
-                continue
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-            changed.append(tid)
-        except ProcessLookupError:  # the thread ended meanwhile
-            continue
-        except OSError as exc:
-            refused.append(f"{tid}: {exc.strerror}")
-    warnings = [f"SCHED_FIFO {priority} for the process's other threads not permitted "
-                f"({', '.join(refused)}); a preempted GIL holder can stall the loop"] if refused else []
-    return changed, warnings
-
-
-def restore_threads(tids: Sequence[int]) -> None:
-    """Back to SCHED_OTHER (threads that ended meanwhile are skipped)."""
-    for tid in tids:
-        try:
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            continue
-
-
 def lock_memory(report: RtReport) -> bool:
     mlockall = getattr(_LIBC, "mlockall", None) if _LIBC is not None else None
     if mlockall is None:
@@ -304,7 +270,7 @@ class PeriodicLoop:
         s = self.settings
         if s.executor_sched_priority and self.report.sched_fifo and self.error is None:
             # The loop thread is FIFO already, so it is not among the SCHED_OTHER ones.
-            self._raised, warnings = raise_other_threads(s.executor_sched_priority)
+            self._raised, warnings = raise_threads(s.executor_sched_priority)
             self.report.others_fifo = len(self._raised)
             self.report.warnings.extend(warnings)
         return self.report

@@ -138,9 +138,9 @@ def make_threads_fifo(pid: int, priority: int) -> int:
     process we started (what driver_node's executor_sched_priority does for its own process),
     so that a thread holding the GIL is not preempted by the machine's other load while the
     FIFO loop thread waits for it. Returns the threads changed."""
-    from evrr_drivers.rt_loop import raise_other_threads
+    from evrr_msgs_py.sched import raise_threads
 
-    return len(raise_other_threads(priority, pid)[0])
+    return len(raise_threads(priority, pid)[0])
 
 
 def system_cpu() -> tuple[float, float]:

@@ -88,6 +88,14 @@ CONTROLLER_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec(name, default, description, unit=unit, min=lo, max=hi)
     for name, default, unit, lo, hi, description in _ROWS
 ]
+# The node's process rather than the jump (no JumpConfig field; evrr_msgs_py.sched says why).
+PROCESS_PARAM_SPECS: list[ParamSpec] = [
+    ParamSpec("executor_sched_priority", 40,
+              "SCHED_FIFO priority of the controller process's threads when it runs on its own "
+              "(below the driver loop's 50): a preempted GIL holder delays every answer; 0: "
+              "leave them alone. Composed into the driver, the driver's setting applies",
+              min=0, max=98),
+]
 _SPEC_BY_NAME = {s.name: s for s in CONTROLLER_PARAM_SPECS}
 # The dataclass defaults are the table's: one source.
 _DEFAULTS = {s.name: s.default for s in CONTROLLER_PARAM_SPECS}
@@ -259,6 +267,7 @@ def load_config(values: Mapping[str, Any], platform: Platform | None = None,
 __all__ = [
     "CONTROLLER_PARAM_SPECS",
     "NODE_NAME",
+    "PROCESS_PARAM_SPECS",
     "JumpConfig",
     "load_config",
     "validate_config",

@@ -7,11 +7,11 @@ from collections.abc import Mapping
 from typing import Any
 
 from ..platform_params import MODEL_PARAM_SPECS, Platform, build_platform
-from .config import CONTROLLER_PARAM_SPECS, NODE_NAME, load_config
+from .config import CONTROLLER_PARAM_SPECS, NODE_NAME, PROCESS_PARAM_SPECS, load_config
 from .core import JumpStateMachine
 
-# Everything the controller node declares: its own table and the shared 'model.*' table.
-ALL_PARAM_SPECS = [*CONTROLLER_PARAM_SPECS, *MODEL_PARAM_SPECS]
+# Everything the controller node declares: its own tables and the shared 'model.*' table.
+ALL_PARAM_SPECS = [*CONTROLLER_PARAM_SPECS, *PROCESS_PARAM_SPECS, *MODEL_PARAM_SPECS]
 
 
 def build_state_machine(values: Mapping[str, Any], where: str = NODE_NAME,

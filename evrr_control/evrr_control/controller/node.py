@@ -33,6 +33,7 @@ from evrr_msgs_py.drive import (
 from evrr_msgs_py.jump import JumpCommand, JumpPhase, PhaseTransition
 from evrr_msgs_py.params import declare_parameters
 from evrr_msgs_py.runtime import EXECUTORS, EvrrNode, run_node
+from evrr_msgs_py.sched import raise_threads, restore_threads
 from evrr_msgs_py.stamps import NS_PER_S
 from evrr_msgs_py.topics import (
     CURRENT_COMMAND,
@@ -58,6 +59,7 @@ class JumpControllerNode(EvrrNode):
     def __init__(self, name: str = NODE_NAME, composed: bool = False) -> None:
         super().__init__(name)
         self.composed = composed
+        self._raised_threads: list[int] = []  # set to SCHED_FIFO here, set back in close()
         where = f"node '{self.get_fully_qualified_name()}'"
         # All validation first: a bad configuration raises before any topic exists.
         values = declare_parameters(self, ALL_PARAM_SPECS)
@@ -91,9 +93,20 @@ class JumpControllerNode(EvrrNode):
         self._publish_transition(PhaseTransition(JumpPhase.IDLE, JumpPhase.IDLE,
                                                  "controller started",
                                                  self.get_clock().now().nanoseconds))
+        # Last, so the middleware's threads exist; composed, the driver's loop set-up does it.
+        priority = int(values["executor_sched_priority"])
+        if priority and not composed:
+            self._raised_threads, warnings = raise_threads(priority)
+            for warning in warnings:
+                log.warning(warning)
         log.info(f"jump controller ready: q2_0 = {cfg.q2_0:g} rad, take-off detection at "
                  f"{cfg.q2_takeoff_detect:g} rad, iq_peak = {cfg.iq_peak:g} A, auto_start = "
-                 f"{cfg.auto_start}")
+                 f"{cfg.auto_start}, threads at SCHED_FIFO {priority}: "
+                 f"{len(self._raised_threads)}")
+
+    def close(self) -> None:
+        restore_threads(self._raised_threads)
+        self._raised_threads = []
 
     def _publisher(self, spec: TopicSpec):
         return self.create_publisher(spec.msg_type, spec.name, spec.qos)
