@@ -38,7 +38,7 @@ from evrr_control.model.takeoff import (
     simulate_jump_batch,
     simulate_jump_scalar_reference,
 )
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 STUDY = Path(__file__).resolve().parents[1] / "config" / "design_study_fullscale.yaml"
@@ -54,18 +54,27 @@ legs = st.builds(LegParams, l1=st.floats(0.3, 0.55), l2=st.floats(0.3, 0.55),
                  m1=st.floats(1.0, 6.0), m2=st.floats(1.0, 8.0), m3=st.floats(8.0, 30.0))
 knee_start = st.floats(-2.9, -1.2)
 RESULT_FIELDS = ("w_takeoff", "height", "t_takeoff", "q2_takeoff", "com_velocity_takeoff")
+# The energy is well conditioned; the event's time and state are not when the margin meets zero
+# almost tangentially (a design that barely jumps, the motor creeping to its no-load speed):
+# there rounding differences between the implementations move the located root (seen: 2.9e-9 s,
+# 2.3e-8 rad, 2.8e-8 m/s for k = 60 on a marginal leg). 1e-6 is still a thousandth of a step.
+FIELD_TOL = {"w_takeoff": 1e-9, "height": 1e-9, "t_takeoff": 1e-6, "q2_takeoff": 1e-6,
+             "com_velocity_takeoff": 1e-6}
 
 
-def _assert_same(batch: dict, i: int, res, tol: float = 1e-9) -> None:
+def _assert_same(batch: dict, i: int, res) -> None:
     assert int(batch["status"][i]) == res.status, (batch["status"][i], res.reason)
     assert bool(batch["can_jump"][i]) == res.can_jump
     for name in RESULT_FIELDS:
-        assert batch[name][i] == pytest.approx(getattr(res, name), abs=tol), name
+        assert batch[name][i] == pytest.approx(getattr(res, name),
+                                               abs=FIELD_TOL[name]), name
 
 
 # ------------------------------------------------------------------ the three implementations
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(design=st.one_of(ball_screws, fixed_ratios), leg=legs, q2_0=knee_start)
+@example(design=FixedRatioParams(k=60.0),  # the near-tangential event of FIELD_TOL
+         leg=LegParams(l1=0.5, l2=0.359375, m1=6.0, m2=1.0, m3=13.0), q2_0=-2.0)
 def test_batch_scalar_and_reference_agree(design, leg, q2_0):
     dt = 1e-3
     model = simulate_jump(make_transmission(design), leg, MOTOR, q2_0, dt=dt)
@@ -74,7 +83,8 @@ def test_batch_scalar_and_reference_agree(design, leg, q2_0):
     default = simulate_jump_batch([design], leg, MOTOR, q2_0, dt=dt)
     assert model.status == ref.status
     for name in RESULT_FIELDS:
-        assert getattr(model, name) == pytest.approx(getattr(ref, name), abs=1e-9), name
+        assert getattr(model, name) == pytest.approx(getattr(ref, name),
+                                                     abs=FIELD_TOL[name]), name
         assert np.isfinite(getattr(model, name))
     _assert_same(numpy_only, 0, ref)
     _assert_same(default, 0, ref)
