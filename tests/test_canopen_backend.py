@@ -268,23 +268,28 @@ COMMANDS = st.sampled_from([SHUTDOWN, SWITCH_ON, ENABLE, DISABLE_VOLTAGE, QUICK_
        fault_at=st.integers(-1, 24))
 def test_bus_is_transparent_to_the_device(steps, fault_at) -> None:
     """Property: any controlword/target sequence through RPDO/SYNC/TPDO gives the device the
-    same inputs, and the master the same outputs, as stepping the simulated drive directly."""
+    same inputs, and the master the same outputs, as stepping the simulated drive directly;
+    the one change on the way is the drive's own current limit (0x6073, here the device's
+    92 A peak = 3067 per-mille of 30 A)."""
     rec = Recorder()
     reference = sim_device()
     with bench(on_sync=rec) as (drive, slave), patient(drive):
-        for k, (cw, target) in enumerate(steps):
+        limit = slave.max_current_permille
+        assert limit == reference.units.amps_to_permille(92.0) == slave.read(0x6073)
+        steps = [(cw, target, max(-limit, min(limit, target))) for cw, target in steps]
+        for k, (cw, target, delivered) in enumerate(steps):
             if k == fault_at:
                 assert drive.drain(2.0) == 0  # the slave has stepped every SYNC so far
                 slave.device.inject_fault(0xFF00, "property test")
                 reference.inject_fault(0xFF00, "property test")
             fb = drive.exchange_controlword(cw, target)
-            expected = reference.step(cw, target)
+            expected = reference.step(cw, delivered)
             assert drive.last_complete
             assert (fb.statusword, fb.position_counts, fb.velocity_counts_s,
                     fb.current_permille, fb.error_code) == expected
         assert drive.drain(2.0) == 0
         consumed = [(c, t) for c, t, _ in rec.steps]  # before close() adds its cycles
-    assert consumed == [(c, t) for c, t in steps]
+    assert consumed == [(c, delivered) for c, _, delivered in steps]
 
 
 # --------------------------------------------------------------------------- 1 kHz exchange
@@ -630,6 +635,33 @@ def test_peak_current_beyond_int16_per_mille_of_rated_is_named() -> None:
             drive.open()
         drive.close()
         assert_left_disabled(slave)
+
+
+def test_the_master_current_limit_is_the_drive_limit_too() -> None:
+    """max_current_a (driver_node's iq_limit_a) is written to 0x6073 at set-up: the drive
+    clamps a larger target itself (a master fault or a corrupted frame cannot ask for more)."""
+    rec = Recorder()
+    with bench(on_sync=rec, max_current_a=50.0) as (drive, slave), patient(drive):
+        expected = drive.units.amps_to_permille(50.0)
+        assert expected == 1667 and slave.read(0x6073) == expected
+        assert slave.max_current_permille == expected
+        for target in (2667, -2667, 1000):
+            drive.exchange_controlword(0x06, target)
+        assert drive.drain(2.0) == 0
+    assert [t for _, t, _ in rec.steps[:3]] == [1667, -1667, 1000]
+
+
+def test_a_current_limit_beyond_the_drive_peak_is_refused_before_anything_moves() -> None:
+    channel = channel_name()
+    # The emulated drive's peak is 92 A (3067 per-mille of 30 A): it aborts 0x6073 = 3333.
+    with EmulatedElmoSlave(sim_device(), channel=channel) as slave:
+        drive = CanopenDrive({"canopen.interface": "virtual", "canopen.channel": channel,
+                              "canopen.sdo_timeout_s": 2.0, "max_current_a": 100.0})
+        with pytest.raises(DriveConfigError, match=r"iq_limit_a.*refused 0x6073 max current = 3333.*too high"):
+            drive.open()
+        drive.close()
+        assert_left_disabled(slave)
+        assert slave.max_current_permille == 3067
 
 
 def test_a_silent_drive_never_blocks_the_loop_and_becomes_disconnected() -> None:

@@ -1027,6 +1027,8 @@ BAD_CONFIGS = [
     ({"no_such_parameter": 1}, "no_such_parameter"),
     ({"sim.q2_0": 0.5}, "sim.q2_0"),
     ({"executor": "multi"}, "executor"),
+    ({"backend": "canopen", "canopen.emulate": True, "iq_limit_a": 100.0},
+     "refused 0x6073 max current = 3333"),
     ({"backend": "canopen", "canopen.interface": "virtual", "canopen.channel": "evrr-nobody",
       "canopen.sdo_timeout_s": 0.05}, "did not come up"),
 ]

@@ -73,7 +73,7 @@ from rclpy.parameter import Parameter
 
 from evrr_msgs_py import qos, topics
 
-from .canopen_backend.config import CANOPEN_PARAM_SPECS
+from .canopen_backend.config import CANOPEN_PARAM_SPECS, MAX_CURRENT_KEY
 from .command_slot import MAX_AGE_LIMIT, CommandSelector, CommandSlot, Outcome
 from .drive import BACKENDS, Drive, DriveConfigError, DriveError, DriveFeedback, make_drive
 from .loop_stats import CommandStats, LoopStats
@@ -233,6 +233,7 @@ def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_
     # drive's settings (the sim keys and the platform).
     cfg = drive_config("sim", values, platform, period_s)
     cfg.update({k: v for k, v in values.items() if k.startswith("canopen.")})
+    cfg[MAX_CURRENT_KEY] = float(values["iq_limit_a"])  # the drive enforces it too (0x6073)
     return cfg
 
 

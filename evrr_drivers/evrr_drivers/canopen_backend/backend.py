@@ -1,7 +1,8 @@
 """CanopenDrive: the Drive interface over a real (or emulated) Elmo on CANopen.
 
 Before the loop (open(), may block): bus, NMT pre-operational, SDO set-up (device type, CST
-support, motor rated current 0x6075 -> units, encoder resolution, mode 10 = cyclic synchronous
+support, motor rated current 0x6075 -> units, encoder resolution, max current 0x6073 = the
+master's current limit (written and read back, when given), mode 10 = cyclic synchronous
 torque, interpolation period, controlword 0 = disabled), PDO mapping written with the canopen
 library and read back (RPDO1 controlword + target torque; TPDO1 statusword + current actual +
 error code; TPDO2 position + velocity; all transmission type 1 = every SYNC), NMT start.
@@ -296,6 +297,7 @@ class CanopenDrive(SequencedDrive):
         self._check_device()
         self.write_sdo(obj.CONTROLWORD, 0, DISABLE_VOLTAGE)  # whatever it did before: disabled
         self._units = self._read_units()
+        self._write_max_current()
         self.write_sdo(obj.MODES_OF_OPERATION, 0, int(ModesOfOperation.CYCLIC_SYNC_TORQUE))
         self._wait_for_mode()
         self._write_period()
@@ -353,6 +355,30 @@ class CanopenDrive(SequencedDrive):
         if isinstance(peak, int | float) and not isinstance(peak, bool):
             units.check_representable("peak_current", float(peak))
         return units
+
+    def _write_max_current(self) -> None:
+        """0x6073: the drive clamps its own current to the master's limit, so a master fault
+        or a corrupted frame cannot ask for more; and a drive left at a lower limit (Elmo's
+        default 3000 per-mille of a 30 A rated current is 90 A) would cut the 92 A burst."""
+        limit = self.config.max_current_a
+        units = self._units
+        if not limit or units is None:
+            return
+        units.check_representable("iq_limit_a (0x6073 max current)", limit)
+        permille = units.amps_to_permille(limit)
+        try:
+            self.write_sdo(obj.MAX_CURRENT, 0, permille)
+        except DriveConfigError as exc:
+            raise DriveConfigError(
+                "iq_limit_a", limit,
+                f"a current node {self.config.node_id} can deliver: it refused 0x6073 max "
+                f"current = {permille} per-mille of its {units.rated_current_a:g} A rated "
+                f"current ({exc.__cause__})") from exc
+        held = self.read_sdo(obj.MAX_CURRENT)
+        if held != permille:
+            raise DriveConfigError("iq_limit_a (0x6073 max current)", limit,
+                                   f"a limit node {self.config.node_id} keeps (wrote {permille} "
+                                   f"per-mille, it holds {held})")
 
     def _wait_for_mode(self) -> None:
         deadline = time.monotonic() + self.config.mode_timeout_s

@@ -14,6 +14,8 @@ from ..units import DriveConfigError
 
 PREFIX = "canopen."
 PERIOD_KEY = "control_period"  # s; the same key as the sim backend's (SimElmoConfig)
+# A; the master's current limit (driver_node iq_limit_a), written to the drive as 0x6073
+MAX_CURRENT_KEY = "max_current_a"
 
 # udp_multicast is left out on purpose: it puts CAN frames on the LAN as IP multicast.
 ALLOWED_INTERFACES = tuple(sorted(set(can.interfaces.VALID_INTERFACES) - {"udp_multicast"}))
@@ -61,6 +63,7 @@ class CanopenConfig:
     mode_timeout_s: float = 0.5
     emulate: bool = False
     period_s: float = 0.001
+    max_current_a: float = 0.0  # 0: leave the drive's 0x6073 as it is
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -75,6 +78,10 @@ class CanopenConfig:
         if not isinstance(self.period_s, float | int) or isinstance(self.period_s, bool) \
                 or not 1e-4 <= self.period_s <= 0.1:
             raise DriveConfigError(PERIOD_KEY, self.period_s, "a number in [0.0001, 0.1] s")
+        m = self.max_current_a
+        if not isinstance(m, float | int) or isinstance(m, bool) or not 0.0 <= m <= 1000.0:
+            raise DriveConfigError(MAX_CURRENT_KEY, m, "a number in [0, 1000] A (0: leave "
+                                   "the drive's 0x6073 max current as it is)")
 
     @property
     def reply_timeout_s(self) -> float:
@@ -94,7 +101,7 @@ class CanopenConfig:
         for key, value in config.items():
             if key == "canopen" and isinstance(value, Mapping):  # a nested section
                 items.update({PREFIX + str(k): v for k, v in value.items()})
-            elif key.startswith(PREFIX) or key == PERIOD_KEY:
+            elif key.startswith(PREFIX) or key in (PERIOD_KEY, MAX_CURRENT_KEY):
                 items[key] = value
             elif key in allowed_rest:
                 rest[key] = value
@@ -109,11 +116,14 @@ class CanopenConfig:
             if name == PERIOD_KEY:
                 values["period_s"] = value
                 rest[name] = value  # the emulated drive runs at the same period
+            elif name == MAX_CURRENT_KEY:
+                values["max_current_a"] = value
             elif name not in _BY_NAME:
                 raise DriveConfigError(name, value, "a declared parameter: " + ", ".join(_BY_NAME))
             else:
                 values[name.removeprefix(PREFIX)] = value
-        for key in ("sdo_timeout_s", "reply_fraction", "mode_timeout_s", "period_s"):
+        for key in ("sdo_timeout_s", "reply_fraction", "mode_timeout_s", "period_s",
+                    "max_current_a"):
             if isinstance(values.get(key), int) and not isinstance(values.get(key), bool):
                 values[key] = float(values[key])
         return cls(**values), rest

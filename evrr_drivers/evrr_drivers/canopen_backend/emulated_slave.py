@@ -128,6 +128,7 @@ class EmulatedElmoSlave:
         self.bitrate = bitrate
         self.od = _open_od(object_dictionary, node_id)
         self._overrides = dict(overrides or {})
+        self._max_current = 32767  # 0x6073 in per-mille of rated; set from the device in start()
         self._bus = bus
         self._own_bus = bus is None
         self.on_sync = on_sync
@@ -244,17 +245,33 @@ class EmulatedElmoSlave:
             return  # a reduced dictionary (test) without this object
         self._put(index, subindex, var.encode_raw(value))
 
+    @property
+    def max_current_permille(self) -> int:
+        """0x6073 in force: the device never gets a target beyond +-this."""
+        return self._max_current
+
+    def _peak_permille(self) -> int:
+        """The device's peak current in per-mille of its rated current (INTEGER16 range)."""
+        config = getattr(self.device, "config", None)
+        peak = getattr(config, "peak_current", None)
+        if not isinstance(peak, int | float):
+            return 32767
+        return min(32767, self.device.units.amps_to_permille(float(peak)))
+
     def _init_objects(self) -> None:
         units = self.device.units
         self._put_value(obj.MOTOR_RATED_CURRENT, 0, units.rated_current_ma)
         self._put_value(obj.MOTOR_RATED_TORQUE, 0, units.rated_current_ma)
         self._put_value(obj.POSITION_ENCODER_RESOLUTION, 1, units.counts_per_rev)
         self._put_value(obj.POSITION_ENCODER_RESOLUTION, 2, 1)
+        # Max current starts at the device's own peak (an Elmo's is capped by its peak limit).
+        self._put_value(obj.MAX_CURRENT, 0, self._peak_permille())
         sw = getattr(self.device, "statusword", None)
         if isinstance(sw, int):
             self._put_value(obj.STATUSWORD, 0, sw)
         for (index, subindex), value in self._overrides.items():
             self._put_value(index, subindex, value)
+        self._max_current = self._overrides.get((obj.MAX_CURRENT, 0), self._peak_permille())
 
     def _subscribe_sync(self) -> None:
         assert self.network is not None
@@ -310,6 +327,10 @@ class EmulatedElmoSlave:
                 raise SdoAbortedError(ABORT_CANNOT_STORE)  # fixed by the emulated motor
         elif index == obj.COB_ID_SYNC:
             self._layouts_dirty = True
+        elif index == obj.MAX_CURRENT:
+            if value > self._peak_permille():
+                raise SdoAbortedError(ABORT_VALUE_TOO_HIGH)  # beyond what the drive delivers
+            self._max_current = value  # stored by the node once this check returns
 
     def _check_mapping(self, map_index: int, receive: bool, count: int | None = None) -> None:
         n = self.read(map_index, 0) if count is None else count
@@ -395,6 +416,9 @@ class EmulatedElmoSlave:
         mode = _I8.unpack(self._raw(obj.MODES_OF_OPERATION_DISPLAY, 0))[0]
         if mode != ModesOfOperation.CYCLIC_SYNC_TORQUE:
             target = 0
+        # The drive's own limit on the commanded current (0x6073, per-mille of rated).
+        limit = self._max_current
+        target = max(-limit, min(limit, target))
         result = self.device.step(controlword, target)
         statusword, position, velocity, current, error_code = result
         self._put(obj.STATUSWORD, 0, _U16.pack(statusword & 0xFFFF))
