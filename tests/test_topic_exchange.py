@@ -66,7 +66,7 @@ def test_every_contract_type_crosses_at_1khz_without_loss(node_process, tmp_path
 
 
 def test_state_streams_on_contract_qos_lose_nothing_at_1khz(node_process, tmp_path) -> None:
-    """The 1 kHz state topics on their contract QoS (reliable, keep last 100: 100 ms of slack),
+    """The 1 kHz state topics on their contract QoS (reliable, keep last 1000: 1 s of slack),
     received by the EventsExecutor. (With the SingleThreadedExecutor this lost samples on a
     2-core machine at load ~4: keep-last history overflows when the receiver falls behind.)"""
     names = [topics.MOTOR_STATE.name, topics.SIM_TRUTH.name]

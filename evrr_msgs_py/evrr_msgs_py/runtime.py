@@ -76,6 +76,33 @@ class EvrrNode(Node):
         """Stop the node's own threads and flush its outputs. Called once, before destroy."""
 
 
+SHUTDOWN_TIMEOUT_S = 5.0
+
+
+def shutdown_rclpy(executor: Executor | None, nodes: Sequence[Node], code: int) -> None:
+    """Stop the executor, destroy the nodes, shut rclpy down; bounded. The executor must stop
+    before rclpy.shutdown(), or the process aborts at exit. rclpy's experimental
+    EventsExecutor has been seen to block in this sequence on a loaded host (the work was done,
+    the process never ended): after SHUTDOWN_TIMEOUT_S the process exits with `code` instead
+    (everything of ours is closed by then; stdout/stderr are flushed)."""
+
+    def sequence() -> None:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+    worker = threading.Thread(target=sequence, name="rclpy-shutdown", daemon=True)
+    worker.start()
+    worker.join(SHUTDOWN_TIMEOUT_S)
+    if worker.is_alive():
+        print(f"warning: rclpy shutdown did not finish within {SHUTDOWN_TIMEOUT_S:g} s; "
+              f"exiting with code {code}", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(code)
+
+
 def _fail(message: str, code: int) -> int:
     print(f"error: {message}", file=sys.stderr, flush=True)
     return code
@@ -145,12 +172,7 @@ def run_nodes(
             except Exception as exc:
                 print(f"error during close: {exc}", file=sys.stderr)
                 code = code or EXIT_RUNTIME_ERROR
-        # The executor must stop before rclpy.shutdown(), or the process aborts at exit.
-        if exec_ is not None:
-            exec_.shutdown(timeout_sec=1.0)
-        for node in reversed(nodes):
-            node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown_rclpy(exec_, list(reversed(nodes)), code)
         for s, handler in previous.items():
             signal.signal(s, handler)
     return code

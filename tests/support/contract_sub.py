@@ -19,7 +19,7 @@ import time
 
 import rclpy
 from evrr_msgs_py.ros_env import RosEnvironmentError, apply_network_defaults
-from evrr_msgs_py.runtime import EXECUTORS, make_executor
+from evrr_msgs_py.runtime import EXECUTORS, make_executor, shutdown_rclpy
 from rclpy.signals import SignalHandlerOptions
 
 from .contract_traffic import decode, qos_for, sample_value, topic_list
@@ -97,10 +97,8 @@ def main(argv: list[str] | None = None) -> int:
         results = {c.spec.name: c.result() for c in checks}
         with open(args.out, "w") as f:
             json.dump(results, f, indent=1)
-        executor.shutdown(timeout_sec=1.0)  # before the context goes
-        node.destroy_node()
-        rclpy.try_shutdown()
-    ok = all(c.complete and c.matching == c.received == args.count for c in checks)
+        ok = all(c.complete and c.matching == c.received == args.count for c in checks)
+        shutdown_rclpy(executor, [node], 0 if ok else 1)
     return 0 if ok else 1
 
 
