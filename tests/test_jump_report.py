@@ -219,3 +219,19 @@ def test_kinematic_takeoff_estimate_on_the_simulated_plant():
     y_s = float(PLATFORM.leg.com_height(0.0))
     apex = max(t.com_height for t in truth)
     assert report.estimated_height_m == pytest.approx(apex - y_s, rel=0.25)
+
+
+def test_the_operator_report_names_the_backend_and_the_paper_figures() -> None:
+    from evrr_drivers.jump_cli import format_report
+    from evrr_msgs_py.jump import JumpReport
+
+    report = JumpReport(268.4, 22.97, 1510.1, 3407.4, -0.633, 0.242, 2.664, 0.3246,
+                        {"burst": 0.242}, True)
+    sim = format_report(report)
+    assert "sim backend" in sim and "simulated" in sim
+    assert "0.325 m" in sim and "0.63 m" in sim and "1500 W" in sim and "3000 rpm" in sim
+    real = format_report(report, "canopen")
+    # A run on the canopen backend may be the real platform: never called "simulated".
+    assert "canopen backend" in real and "simulated" not in real
+    partial = format_report(JumpReport(complete=False, missing="no take-off"))
+    assert "PARTIAL report: no take-off" in partial

@@ -129,11 +129,14 @@ class Operator(Node):
         return True
 
 
-def format_report(report: JumpReport) -> str:
-    lines = ["", "Jump report (simulated 1-DOF platform)      simulated     paper measured"]
+def format_report(report: JumpReport, backend: str = "sim") -> str:
+    # The sim backend simulates the platform; the canopen backend may drive the real one.
+    run = "simulated" if backend == "sim" else "this run"
+    lines = ["", f"Jump report (1-DOF platform, {backend} backend)",
+             f"  {'':<28} {run:>12}        paper measured"]
     for key, (label, measured, unit) in PAPER_MEASURED.items():
         value = getattr(report, key)
-        lines.append(f"  {label:<28} {value:>12.3f} {unit:<6} {measured:>8.3g} {unit}")
+        lines.append(f"  {label:<28} {value:>12.3f} {unit:<6} {measured:>8g} {unit}")
     lines.append(f"  {'take-off angle':<28} {report.takeoff_angle_rad:>12.3f} rad")
     lines.append(f"  {'take-off time':<28} {report.takeoff_time_s:>12.3f} s")
     lines.append(f"  {'take-off CoM velocity':<28} {report.takeoff_com_velocity_m_s:>12.3f} m/s")
@@ -196,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         codes = launcher.stop()
         print(f"[evrr_jump] nodes stopped: {codes}", flush=True)
     if op.report is not None:
-        print(format_report(op.report), flush=True)
+        print(format_report(op.report, args.backend), flush=True)
     print(f"[evrr_jump] bag: {bag_dir}", flush=True)
     if code == 0 and not args.no_plot:
         code = analyse(bag_dir, out_dir)
