@@ -223,7 +223,6 @@ def test_kinematic_takeoff_estimate_on_the_simulated_plant():
 
 def test_the_operator_report_names_the_backend_and_the_paper_figures() -> None:
     from evrr_drivers.jump_cli import format_report
-    from evrr_msgs_py.jump import JumpReport
 
     report = JumpReport(268.4, 22.97, 1510.1, 3407.4, -0.633, 0.242, 2.664, 0.3246,
                         {"burst": 0.242}, True)
