@@ -19,10 +19,10 @@ Real-time set-up, each step warning (never failing) where not permitted:
   any other thread of the process (the executor) hold the loop back by whole cycles;
 - SCHED_FIFO at `executor_sched_priority` (below the loop's; only when the loop itself is FIFO)
   for the process's other SCHED_OTHER threads (the rclpy executor, the middleware's, the CAN
-  bus notifier), set back when the loop stops: a thread the machine's
-  other programs preempt while it holds the GIL stalls the loop for as long as it stays off
-  the CPU (measured, composed pipeline beside two busy processes on 2 cores: 102 and 161
-  skipped cycles in 2 x 10 s with them at normal priority, 34 and 26 at FIFO 40).
+  bus notifier), set back when the loop stops: a thread the machine's other programs preempt
+  while it holds the GIL stalls the loop for as long as it stays off the CPU (measured,
+  composed pipeline beside two busy processes on 2 cores: 131 and 123 skipped cycles in
+  2 x 10 s with them at normal priority, 14 and 38 at FIFO 40; README, "Real-time set-up").
 """
 
 from __future__ import annotations
