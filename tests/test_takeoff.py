@@ -31,13 +31,12 @@ from evrr_control.model.takeoff import (
     TAKEOFF_MOTOR_SPEED,
     TAKEOFF_RATIO_ZERO,
     BallScrewRatio,
-    DesignBatch,
     LegCoefficients,
     MotorEnvelope,
     simulate_jump,
-    simulate_jump_batch,
     simulate_jump_scalar_reference,
 )
+from evrr_control.model.takeoff_batch import DesignBatch, simulate_jump_batch
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 

@@ -34,10 +34,8 @@ if str(REPO) not in sys.path:
 
 from evrr_control.design.optimize import _tile, evrr_grid, run_study  # noqa: E402
 from evrr_control.design.study import DEG, MM, load_study  # noqa: E402
-from evrr_control.model.takeoff import (  # noqa: E402
-    simulate_jump_batch,
-    simulate_jump_scalar_reference,
-)
+from evrr_control.model.takeoff import simulate_jump_scalar_reference  # noqa: E402
+from evrr_control.model.takeoff_batch import simulate_jump_batch  # noqa: E402
 
 TARGET_RATIO = 50.0
 TARGET_STUDY_S = 60.0

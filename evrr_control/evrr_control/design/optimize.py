@@ -3,7 +3,7 @@ followed by a local refinement, for the EVRR-K (r, S0, delta_theta) and the FRR-
 initial angle of a study.
 
 1. Grid: every grid design of both types at every initial angle, simulated together by
-   model.takeoff.simulate_jump_batch (explosive control, the paper's simplified model).  For a
+   model.takeoff_batch.simulate_jump_batch (explosive control, the paper's simplified model).  For a
    fixed leg, H = W_takeoff / (M g) - y_CoM,s, so maximizing H is maximizing W_takeoff.
    With simulation.screening_dtype = float32 (the default) the grid is screened in single
    precision (about twice as fast, heights within ~2e-5 m) and the best candidates are then
@@ -29,7 +29,8 @@ from scipy import optimize as sciopt
 from tqdm import tqdm
 
 from ..model import BallScrewParams, FixedRatioParams
-from ..model.takeoff import DesignBatch, simulate_jump_batch, status_reason
+from ..model.takeoff import status_reason
+from ..model.takeoff_batch import DesignBatch, simulate_jump_batch
 from .study import DesignStudy, GridRange
 
 EVRR = "EVRR-K"

@@ -32,12 +32,8 @@ from .params import (
     platform_mechanism,
 )
 from .plant import PlantState, PlatformPlant
-from .takeoff import (
-    JumpResult,
-    simulate_jump,
-    simulate_jump_batch,
-    simulate_jump_scalar_reference,
-)
+from .takeoff import JumpResult, simulate_jump, simulate_jump_scalar_reference
+from .takeoff_batch import simulate_jump_batch
 
 __all__ = [
     "PLATFORM_1DOF",
