@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 from evrr_control.analysis.analyze_cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_PARTIAL, main
-from evrr_control.analysis.synthetic import scripted_jump
+from evrr_control.analysis.synthetic import ScriptedJump, scripted_jump
 from evrr_control.platform_params import MODEL_PARAM_SPECS
 from evrr_control.recording.mcap_bag import BagTopic, McapBagWriter, scan_mcap
 from evrr_control.recording.recorder import serialize_for_bag
@@ -32,7 +32,7 @@ def ratio_paper(q2: float) -> float:
 
 
 def write_jump_bag(bag: Path, keep: set[str] | None = None, chunk_size: int = 65536,
-                   model_params: bool = True):
+                   model_params: bool = True, script: ScriptedJump | None = None):
     """The scripted jump as a bag; returns the events written."""
     custom = {}
     if model_params:
@@ -40,7 +40,7 @@ def write_jump_bag(bag: Path, keep: set[str] | None = None, chunk_size: int = 65
                                                       for s in MODEL_PARAM_SPECS})
     w = McapBagWriter(bag, chunk_size=chunk_size, custom_data=custom).open()
     events = []
-    for ev in scripted_jump():
+    for ev in scripted_jump(script=script):
         if keep is not None and ev.spec.name not in keep:
             continue
         if not w.has_topic(ev.spec.name):
@@ -194,3 +194,53 @@ def test_model_parameters_from_a_params_file(jump_bag, tmp_path, capsys):
     assert main([str(bag), "--no-plot", "--params-file", str(neg)]) == EXIT_BAD_INPUT
     assert "model.leg.m3" in capsys.readouterr().err
     assert main([str(bag), "--no-plot", "--min-ratio", "0"]) == EXIT_BAD_INPUT
+
+
+def test_several_bags_are_reported_and_compared(jump_bag, tmp_path, capsys):
+    """analyze BAG BAG --summary --compare-png: each bag's own report, then one row per bag
+    with the same figures its single-bag JSON report gives."""
+    bag, _ = jump_bag
+    weak = tmp_path / "weak" / "bag"
+    write_jump_bag(weak, script=ScriptedJump(iq_burst=70.0))
+    singles = []
+    for b in (bag, weak):
+        js = tmp_path / f"{b.parent.name}.json"
+        assert main([str(b), "--no-plot", "--json", str(js)]) == EXIT_OK
+        singles.append(json.loads(js.read_text())["report"])
+    capsys.readouterr()
+    csv_path, png = tmp_path / "out" / "runs.csv", tmp_path / "out" / "runs.png"
+    assert main([str(bag), str(weak), "--no-plot", "--summary", str(csv_path),
+                 "--compare-png", str(png)]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert out.count("report: complete") == 2 and "Comparison of 2 jumps" in out
+    assert "H over 2 jumps" in out
+    import csv
+
+    rows = list(csv.DictReader(csv_path.open()))
+    assert [r["bag"] for r in rows] == [str(bag), str(weak)]
+    for row, single in zip(rows, singles, strict=True):
+        assert row["complete"] == "True"
+        assert float(row["height_m"]) == pytest.approx(single["estimated_height_m"], rel=1e-12)
+        assert float(row["peak_joint_torque_nm"]) == pytest.approx(
+            single["peak_joint_torque_nm"], rel=1e-12)
+        assert float(row["takeoff_angle_deg"]) == pytest.approx(
+            math.degrees(single["takeoff_angle_rad"]), rel=1e-12)
+    # 70 A instead of 92 A: a lower jump, and the comparison says so.
+    assert float(rows[1]["height_m"]) < float(rows[0]["height_m"])
+    assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 20_000
+
+
+def test_several_bags_bad_input(jump_bag, tmp_path, capsys):
+    bag, _ = jump_bag
+    # One file name for several reports: refused before anything is read.
+    assert main([str(bag), str(bag), "--png", str(tmp_path / "x.png")]) == EXIT_BAD_INPUT
+    assert "--png and --json name one file" in capsys.readouterr().err
+    # A bag that is not one: named, the others still reported and compared, exit 2.
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not a bag")
+    csv_path = tmp_path / "runs.csv"
+    assert main([str(bag), str(junk), "--no-plot", "--summary", str(csv_path)]) \
+        == EXIT_BAD_INPUT
+    captured = capsys.readouterr()
+    assert "junk.mcap" in captured.err and "Comparison of 1 jump\n" in captured.out
+    assert len(csv_path.read_text().splitlines()) == 2  # header + the good bag

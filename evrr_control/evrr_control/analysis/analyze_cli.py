@@ -1,11 +1,14 @@
 """analyze: recompute a recorded jump from the raw motor state, print the report, plot it.
 
     analyze BAG [--png PATH] [--json PATH] [--params-file FILE ...] [--repair] [--no-plot]
+    analyze BAG BAG ... [--summary runs.csv] [--compare-png runs.png]   (several jumps)
 
 BAG is a rosbag2 bag directory (ours or any rosbag2 bag with the /evrr topics), a crashed bag
-directory without metadata.yaml, or a bare .mcap file. Exit codes: 0 complete report,
-3 partial report (topics, phases or the end of the recording missing: the report says what),
-2 bad input (not a bag, unreadable, bad parameters), 1 unexpected failure.
+directory without metadata.yaml, or a bare .mcap file. With several bags each is reported (and
+plotted next to itself) as alone, then a comparison table follows (evrr_control.analysis.compare).
+Exit codes: 0 complete report(s), 3 a partial report (topics, phases or the end of the recording
+missing: the report says what), 2 bad input (not a bag, unreadable, bad parameters), 1 an
+unexpected failure; with several bags the worst of them (1, then 2, then 3).
 """
 
 from __future__ import annotations
@@ -15,8 +18,12 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from evrr_msgs_py.params import ParameterConfigError
+
+if TYPE_CHECKING:  # the analysis modules are imported when used (a fast --help)
+    from .jump_analysis import JumpAnalysis
 
 EXIT_OK = 0
 EXIT_RUNTIME = 1
@@ -34,11 +41,18 @@ def build_parser() -> argparse.ArgumentParser:
         prog="analyze", description=__doc__.split("\n\n")[0],
         epilog="exit codes: 0 complete, 3 partial report, 2 bad input, 1 failure",
     )
-    p.add_argument("bag", type=Path, help="bag directory or .mcap file")
+    p.add_argument("bags", type=Path, nargs="+", metavar="bag",
+                   help="bag directory or .mcap file (several: compared)")
     p.add_argument("--png", type=Path, default=None,
-                   help="plot file (default: jump_analysis.png next to the bag directory)")
-    p.add_argument("--no-plot", action="store_true", help="do not write the PNG")
-    p.add_argument("--json", type=Path, default=None, help="also write the report as JSON")
+                   help="plot file (default: jump_analysis.png next to the bag directory; "
+                        "one bag only)")
+    p.add_argument("--no-plot", action="store_true", help="do not write the PNG(s)")
+    p.add_argument("--json", type=Path, default=None,
+                   help="also write the report as JSON (one bag only)")
+    p.add_argument("--summary", type=Path, default=None,
+                   help="write one CSV row per bag (the report's figures)")
+    p.add_argument("--compare-png", type=Path, default=None,
+                   help="plot the bursts of all bags on one figure")
     p.add_argument("--params-file", type=Path, action="append", default=[],
                    help="ROS params file with model.* parameters (overrides the bag's model)")
     p.add_argument("--min-ratio", type=float, default=None,
@@ -51,32 +65,60 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(None if argv is None else list(argv))
     from ..monitor.formulas import DEFAULT_MIN_RATIO
-    from ..recording.mcap_bag import BagFormatError, recover_bag
-    from .bag_reader import BagReadError, read_bag
-    from .jump_analysis import (
-        analyse,
-        analysis_json,
-        format_analysis,
-        model_values_from_files,
-        platform_for,
-    )
+    from .jump_analysis import model_values_from_files
 
     min_ratio = DEFAULT_MIN_RATIO if args.min_ratio is None else args.min_ratio
     if not min_ratio > 0.0:
         print(f"error: --min-ratio must be > 0, got {min_ratio}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if len(args.bags) > 1 and (args.png is not None or args.json is not None):
+        print("error: --png and --json name one file: give one bag, or use --summary and "
+              "--compare-png for several", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         overrides = model_values_from_files(args.params_file) if args.params_file else None
+    except ParameterConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    codes, results = [], []
+    for i, bag in enumerate(args.bags):
+        if i:
+            print()
+        code, result = _analyse_one(bag, args, min_ratio, overrides)
+        codes.append(code)
+        if result is not None:
+            results.append(result)
+    if len(args.bags) > 1 or args.summary is not None or args.compare_png is not None:
+        codes.append(_compare(results, args))
+    return _worst(codes)
+
+
+def _worst(codes: list[int]) -> int:
+    for code in (EXIT_RUNTIME, EXIT_BAD_INPUT, EXIT_PARTIAL):
+        if code in codes:
+            return code
+    return EXIT_OK
+
+
+def _analyse_one(bag_path: Path, args: argparse.Namespace, min_ratio: float,
+                 overrides: dict | None) -> tuple[int, JumpAnalysis | None]:
+    """Report (and plot) one bag: (exit code, the analysis or None)."""
+    from ..recording.mcap_bag import BagFormatError, recover_bag
+    from .bag_reader import BagReadError, read_bag
+    from .jump_analysis import analyse, analysis_json, format_analysis, platform_for
+
+    try:
         if args.repair:
-            summary = recover_bag(args.bag)
+            summary = recover_bag(bag_path)
             print(f"repaired {summary.bag_dir}: {summary.message_count} messages kept")
-        bag = read_bag(args.bag)
+        bag = read_bag(bag_path)
         platform, source = platform_for(
             bag, overrides, "params file(s) " + ", ".join(map(str, args.params_file)))
     except (BagReadError, BagFormatError, ParameterConfigError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return EXIT_BAD_INPUT, None
 
+    result = None
     try:
         result = analyse(bag, platform, source, min_ratio)
         print(format_analysis(result), flush=True)
@@ -88,20 +130,39 @@ def main(argv: Sequence[str] | None = None) -> int:
             if result.series["stamp_ns"].size:
                 from .plots import write_png
 
-                png = write_png(result, args.png or default_png(args.bag))
+                png = write_png(result, args.png or default_png(bag_path))
                 print(f"plot: {png}")
             else:
                 print("no plot: the bag holds no /evrr/motor_state sample", file=sys.stderr)
     except BrokenPipeError:  # output piped into `head`: not our failure
         sys.stderr.close()
-        return EXIT_OK if result.complete else EXIT_PARTIAL
+        return (EXIT_OK if result is None or result.complete else EXIT_PARTIAL), result
     except Exception as exc:  # an analysis bug must still end with a clear message
         import traceback
 
         traceback.print_exc()
         print(f"error: analysis failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return EXIT_RUNTIME
-    return EXIT_OK if result.complete else EXIT_PARTIAL
+        return EXIT_RUNTIME, None
+    return (EXIT_OK if result.complete else EXIT_PARTIAL), result
+
+
+def _compare(results: list[JumpAnalysis], args: argparse.Namespace) -> int:
+    from .compare import comparison_rows, format_comparison, write_csv, write_overlay_png
+
+    if not results:
+        print("error: no bag could be analysed: nothing to compare", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        rows = comparison_rows(results)
+        print("\n" + format_comparison(rows), flush=True)
+        if args.summary is not None:
+            print(f"summary: {write_csv(rows, args.summary)}")
+        if args.compare_png is not None:
+            print(f"comparison plot: {write_overlay_png(results, args.compare_png)}")
+    except OSError as exc:
+        print(f"error: cannot write the comparison: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ PHASE_COLORS = {
 DEG = 180.0 / math.pi
 
 
-def _burst_mask(a: JumpAnalysis) -> np.ndarray:
+def burst_mask(a: JumpAnalysis) -> np.ndarray:
     stamps = a.series["stamp_ns"]
     bursts = [iv for iv in a.intervals if iv.phase == JumpPhase.BURST]
     if not bursts:
@@ -67,7 +67,7 @@ def write_png(a: JumpAnalysis, path: str | Path) -> Path:
     s = a.series
     t0 = a.t0_ns
     t = (s["stamp_ns"] - t0) * 1e-9
-    burst = _burst_mask(a)
+    burst = burst_mask(a)
     rest = ~burst
     fig, axes = plt.subplots(2, 2, figsize=(13, 9))
     (ax1, ax2), (ax3, ax4) = axes
