@@ -1,7 +1,8 @@
 """Driver loop benchmark: the 1 kHz driver cycle on the sim backend vs a bare loop, same run.
 
 python -m tests.benchmarks.bench_driver_loop [--seconds 30] [--out results/bench_driver_loop.json]
-    [--chunk-s 2] [--sched-priority 50] [--no-lock-memory] [--no-subscriber] [--domain 36]
+    [--chunk-s 2] [--sched-priority 50] [--executor-sched-priority 40] [--no-lock-memory]
+    [--no-subscriber] [--domain 36]
 
 Both variants run evrr_drivers.rt_loop.PeriodicLoop with the same settings (absolute
 deadlines, SCHED_FIFO if permitted, locked memory, timer slack, gc kept out of the cycle,
@@ -164,7 +165,8 @@ def run(args: argparse.Namespace) -> dict:
 
     period_ns = 1_000_000
     settings = RtSettings(period_ns=period_ns, sched_priority=args.sched_priority,
-                          lock_memory=args.lock_memory)
+                          lock_memory=args.lock_memory,
+                          executor_sched_priority=args.executor_sched_priority)
     subscriber = None
     if args.subscriber:
         subscriber = subprocess.Popen([sys.executable, "-c", SUBSCRIBER],
@@ -230,6 +232,7 @@ def run(args: argparse.Namespace) -> dict:
         "seconds_per_variant": args.seconds,
         "chunk_s": args.chunk_s,
         "settings": {"period_us": period_ns / 1e3, "sched_priority": args.sched_priority,
+                     "executor_sched_priority": args.executor_sched_priority,
                      "lock_memory": args.lock_memory, "subscriber_process": args.subscriber,
                      "switch_interval_s": settings.switch_interval_s},
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
@@ -263,6 +266,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "results" / "bench_driver_loop.json")
     parser.add_argument("--sched-priority", type=int, default=50,
                         help="SCHED_FIFO priority of the loop thread (0: normal)")
+    parser.add_argument("--executor-sched-priority", type=int, default=40,
+                        help="SCHED_FIFO priority of the process's other threads, as "
+                             "driver_node's executor_sched_priority (0: normal)")
     parser.add_argument("--no-lock-memory", dest="lock_memory", action="store_false")
     parser.add_argument("--no-subscriber", dest="subscriber", action="store_false",
                         help="no subscriber process on MOTOR_STATE")
@@ -273,6 +279,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--seconds and --chunk-s must be > 0")
     if not 0 <= args.sched_priority <= 99:
         parser.error("--sched-priority must be in [0, 99]")
+    if args.executor_sched_priority and not 0 <= args.executor_sched_priority \
+            < max(args.sched_priority, 1):
+        parser.error("--executor-sched-priority must be below --sched-priority (or 0)")
     if not 0 <= args.domain <= 232:
         parser.error("--domain must be in [0, 232]")
     result = run(args)
