@@ -33,6 +33,7 @@ driver_node:
     sim.quick_stop_option_code: 2   # 0x605A
     sim.encoder_offset: 0.0         # rad, encoder reading at theta_m = 0
     sim.velocity_source: encoder    # encoder (position differences) | plant
+    sim.sample_at_sync: true        # feedback latched at the SYNC, before this period's command acts (a real drive: one period of loop delay); false = at the period's end (no delay)
 
     # canopen backend: a real Elmo over python-can (or canopen.emulate: an emulated slave)
     canopen.interface: socketcan    # python-can interface: socketcan, pcan, kvaser, virtual, ...

@@ -93,6 +93,9 @@ class CycleRig:
     def __init__(self, hook=None, **overrides: Any) -> None:
         values = {s.name: s.default for s in ALL_PARAM_SPECS}
         values["sim.current_loop_tau"] = 1e-6
+        # The cycle's own timing, read without the drive's SYNC latch (one more period; see
+        # test_cycle_with_the_sync_latch_reports_the_command_one_period_later).
+        values["sim.sample_at_sync"] = False
         values.update(overrides)
         self.config = DriverConfig.from_values(values)
         drive = make_drive("sim", drive_config("sim", values, build_platform(values),
@@ -171,6 +174,19 @@ def test_cycle_applies_a_command_at_the_next_cycle():
     assert before.iq_actual == 0.0
     assert after.iq_actual == pytest.approx(3.0, abs=Q)
     assert rig.cycle.command_stats.on_time == 1
+
+
+def test_cycle_with_the_sync_latch_reports_the_command_one_period_later():
+    """sim.sample_at_sync as shipped: the command applied at cycle n acts from its SYNC on, so
+    the current it makes is in the feedback latched at cycle n+1, as on a real drive."""
+    rig = CycleRig(**{"sim.sample_at_sync": True})
+    rig.enable()
+    rig.step()
+    rig.answer(3.0)
+    applied = rig.step()
+    seen = rig.step()
+    assert applied.iq_actual == 0.0
+    assert seen.iq_actual == pytest.approx(3.0, abs=Q)
 
 
 def test_cycle_strict_late_command_is_dropped_and_counted():
@@ -648,7 +664,8 @@ def _ramp(k: int, period: int = 16) -> float:
     return 1.0 + 0.1 * (k % period)
 
 
-SIM_FAST = {"sim.current_loop_tau": 1e-6}
+# Instant current loop, feedback at the period's end: the node's own timing is what is tested.
+SIM_FAST = {"sim.current_loop_tau": 1e-6, "sim.sample_at_sync": False}
 # Tests not about lateness: tolerate a test process that falls behind (this machine is
 # shared); a watchdog trip in between is re-armed by an explicit enable where a test needs it.
 TOLERANT = {"command_max_age_cycles": 63, "watchdog_ms": 100.0}

@@ -45,7 +45,9 @@ def _model():
 
 
 def _drive(**values) -> SimDrive:
-    config = {"q2_0": Q2_0, "rated_current": RATED, "control_period": DT, **_model(), **values}
+    # The device's physics read at the end of each period (no SYNC latch), unless asked.
+    config = {"q2_0": Q2_0, "rated_current": RATED, "control_period": DT,
+              "sample_at_sync": False, **_model(), **values}
     drive = make_drive("sim", config)
     assert isinstance(drive, SimDrive)
     drive.open()
@@ -332,3 +334,28 @@ def test_bad_sim_config_names_the_field(key, value, allowed):
 def test_unknown_backend_lists_the_allowed():
     with pytest.raises(DriveConfigError, match=r"backend.*sim, canopen"):
         make_drive("ethercat", {})
+
+
+def test_feedback_latched_at_the_sync_lags_the_plant_by_one_period():
+    """sample_at_sync (the shipped default): exchange n reports what the drive latched at the
+    SYNC, before command n acted: the end-of-period feedback of exchange n-1, with the matching
+    ground truth; the plant itself evolves exactly as without the latch."""
+    latched, direct = _drive(sample_at_sync=True), _drive()
+    commands = [0.0] * 4 + [PEAK] * 120
+    for d in (latched, direct):
+        d.request(K.ENABLE)
+    prev = None
+    for command in commands:
+        fl, fd = latched.exchange(command), direct.exchange(command)
+        tl, td = latched.sim_truth(), direct.sim_truth()
+        assert fl.statusword == fd.statusword  # the state machine answers at once
+        if prev is not None:
+            (pf, pt) = prev
+            assert (fl.position_counts, fl.velocity_counts_s, fl.current_permille) == \
+                (pf.position_counts, pf.velocity_counts_s, pf.current_permille)
+            assert tl == pt
+        prev = (fd, td)
+        assert latched.device.plant.state == direct.device.plant.state
+    assert max(abs(f.iq_actual) for f in [fl, fd]) > 0.5 * PEAK  # the burst was reached
+    with pytest.raises(DriveConfigError, match="sample_at_sync"):
+        _drive(sample_at_sync="yes")

@@ -156,6 +156,10 @@ SIM_PARAM_SPECS: list[ParamSpec] = [
               min=-1e6, max=1e6),
     ParamSpec("sim.velocity_source", "encoder",
               "velocity feedback: encoder (position differences) | plant", choices=("encoder", "plant")),
+    ParamSpec("sim.sample_at_sync", True,
+              "feedback latched at the period's start (the SYNC), before this period's command "
+              "acts, as a real drive reports it (one period of loop delay); false: at its end "
+              "(no delay)"),
 ]
 
 # Read at start-up only, hence read-only: `ros2 param set` is refused instead of ignored.

@@ -134,13 +134,15 @@ class SimDrive(SequencedDrive):
         self._closed = True
 
     def sim_truth(self, stamp_ns: int | None = None) -> SimTruth | None:
-        """Ground truth after the last exchange; stamp_ns defaults to the simulated time."""
+        """Ground truth when the last feedback was sampled (the SYNC, with sample_at_sync; the
+        end of the period without): the plant state the motor state describes. stamp_ns
+        defaults to the simulated time of that instant."""
         dev = self.device
         if dev is None:
             return None
-        s = dev.plant.state
+        s = dev.sampled_state
         return SimTruth(
-            stamp_ns=round(dev.time * 1e9) if stamp_ns is None else stamp_ns,
+            stamp_ns=round(dev.sampled_time * 1e9) if stamp_ns is None else stamp_ns,
             q2=s.q2, q2_dot=s.q2_dot, com_height=s.y_com, com_velocity=s.y_com_dot,
             hip_height=s.hip_height, ground_force=s.ground_force, in_contact=s.in_contact,
         )

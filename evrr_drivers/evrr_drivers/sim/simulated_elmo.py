@@ -44,7 +44,11 @@ class SimElmoConfig:
     (None -> the motor's), quick_stop_time [s] (peak current to zero in quick stop),
     quick_stop_option_code (0x605A), encoder_offset [rad] (encoder reading at theta_m = 0),
     velocity_source ('encoder': difference of quantised positions; 'plant': omega_m quantised
-    to 1 count/s), q2_0 [rad], q2_dot_0 [rad/s] (initial plant state).
+    to 1 count/s), q2_0 [rad], q2_dot_0 [rad/s] (initial plant state), sample_at_sync (True:
+    position, velocity and current are the values latched at the start of the period - the
+    SYNC - before this period's target acts, as a real Elmo's TPDOs carry them, so the loop
+    sees one period of delay; False: the values at the end of the period, as if the plant were
+    stepped directly: no delay).
     """
 
     control_period: float = 1e-3
@@ -62,6 +66,7 @@ class SimElmoConfig:
     velocity_source: str = "encoder"
     q2_0: float = -2.27
     q2_dot_0: float = 0.0
+    sample_at_sync: bool = True
 
     @classmethod
     def keys(cls) -> tuple[str, ...]:
@@ -103,6 +108,8 @@ class SimElmoConfig:
                                    "one of " + ", ".join(VELOCITY_SOURCES))
         _real("q2_0", self.q2_0, -math.pi, 0.0, "rad")
         _real("q2_dot_0", self.q2_dot_0, -1e3, 1e3, "rad/s")
+        if not isinstance(self.sample_at_sync, bool):
+            raise DriveConfigError("sample_at_sync", self.sample_at_sync, "true or false")
         return _replace(self, peak_current=peak, overcurrent_trip=trip, bus_voltage=bus)
 
     @property
@@ -158,6 +165,7 @@ class SimulatedElmoDrive:
         self._r = float(motor.phase_resistance)
         self._max_current = motor.max_current
         self._encoder_from_plant = cfg.velocity_source == "plant"
+        self._sample_at_sync = cfg.sample_at_sync
         self.mode_of_operation = int(ModesOfOperation.CYCLIC_SYNC_TORQUE)
         self.sm = Cia402StateMachine(cfg.quick_stop_option_code)
         self.bus_voltage = float(cfg.bus_voltage)  # type: ignore[arg-type]
@@ -187,6 +195,9 @@ class SimulatedElmoDrive:
         self._position = self._read_encoder()
         self._velocity = 0
         self._current_permille = 0
+        self.sampled_state = self.plant.state  # the plant when the last feedback was sampled
+        self.sampled_time = 0.0
+        self._feedback = (self._position, self._velocity, self._current_permille)
 
     @property
     def time(self) -> float:
@@ -211,6 +222,11 @@ class SimulatedElmoDrive:
     @property
     def plant_state(self) -> Any:
         return self.plant.state
+
+    @property
+    def sampled(self) -> tuple[int, int, int]:
+        """(position_counts, velocity_counts_s, current_permille) of the last feedback."""
+        return self._feedback
 
     @property
     def position_counts(self) -> int:
@@ -252,6 +268,9 @@ class SimulatedElmoDrive:
         Returns (statusword, position_counts, velocity_counts_s, current_permille, error_code).
         """
         sm = self.sm
+        # What the drive latches at the SYNC: the sensors at the start of this period.
+        at_sync = (self._position, self._velocity, self._current_permille)
+        state_at_sync, time_at_sync = self.plant.state, self.time
         bus_ok = self.bus_voltage >= self._undervoltage
         if sm.state is DriveState.FAULT_REACTION_ACTIVE:
             sm.fault_reaction_done()  # the reaction (power stage off) took one period
@@ -328,7 +347,13 @@ class SimulatedElmoDrive:
             self._velocity = round(counts_delta(position, self._position) / self._dt)
         self._position = position
         self._current_permille = self.units.amps_to_permille(i)
-        return sm.statusword, position, self._velocity, self._current_permille, sm.error_code
+        if self._sample_at_sync:
+            self.sampled_state, self.sampled_time = state_at_sync, time_at_sync
+            self._feedback = at_sync
+        else:
+            self.sampled_state, self.sampled_time = self.plant.state, self.time
+            self._feedback = (position, self._velocity, self._current_permille)
+        return (sm.statusword, *self._feedback, sm.error_code)
 
     def _read_encoder(self) -> int:
         return self.units.rad_to_counts(self.plant.state.theta_m + self.config.encoder_offset)
