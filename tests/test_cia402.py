@@ -256,8 +256,10 @@ def _platform_plant() -> tuple[PlatformPlant, MotorModel]:
 
 
 def _sim(**values) -> SimulatedElmoDrive:
+    # State and current of the same instant (no SYNC latch): the device's own invariants.
     plant, motor = _platform_plant()
-    return SimulatedElmoDrive(SimElmoConfig(**values), plant, motor)
+    return SimulatedElmoDrive(SimElmoConfig(**{"sample_at_sync": False, **values}), plant,
+                              motor)
 
 
 def _sim_in(state: DriveState) -> SimulatedElmoDrive:
