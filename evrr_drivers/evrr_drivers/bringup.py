@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,6 +58,23 @@ def config_dir() -> Path:
 
 
 PIPELINE_FORMS = ("composed", "processes")
+
+
+OVERRIDE_NODES = ("driver_node", "jump_controller", "monitor")
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, str]]:
+    """['driver_node:watchdog_ms=20', ...] -> {'driver_node': {'watchdog_ms': '20'}} (the
+    values stay text: rcl parses them as YAML, like `-p`). ValueError names a malformed item."""
+    extra: dict[str, dict[str, str]] = {}
+    for item in items:
+        node, sep1, rest = item.partition(":")
+        key, sep2, value = rest.partition("=")
+        if not (sep1 and sep2 and node in OVERRIDE_NODES and key):
+            raise ValueError(f"--set {item!r}: expected NODE:PARAM=VALUE with NODE one of "
+                             f"{', '.join(OVERRIDE_NODES)}")
+        extra.setdefault(node, {})[key] = value
+    return extra
 
 
 def jump_pipeline(

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import rclpy
 from evrr_msgs_py.ros_env import RosEnvironmentError, apply_network_defaults
+from evrr_msgs_py.runtime import EXIT_CONFIG_ERROR
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -28,8 +29,8 @@ from evrr_msgs_py import (
     topics,
 )
 
-from .bringup import PIPELINE_FORMS, config_dir, jump_pipeline
-from .launcher import Launcher
+from .bringup import OVERRIDE_NODES, PIPELINE_FORMS, config_dir, jump_pipeline, parse_overrides
+from .launcher import Launcher, RunningNode
 
 # evrr_model.md §7: what the paper measured on the 1-DOF platform.
 PAPER_MEASURED = {
@@ -158,7 +159,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config-dir", type=Path, default=None)
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds for the whole job")
     parser.add_argument("--no-plot", action="store_true")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="NODE:PARAM=VALUE",
+                        help="parameter override on top of the params files, e.g. "
+                             "driver_node:canopen.emulate=true (NODE: "
+                             f"{', '.join(OVERRIDE_NODES)})")
     args = parser.parse_args(argv)
+    try:
+        extra = parse_overrides(args.overrides)
+    except ValueError as exc:
+        parser.error(str(exc))
     try:
         apply_network_defaults()
     except RosEnvironmentError as exc:
@@ -173,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: params file {cfg / name} missing", file=sys.stderr)
             return 2
 
-    launcher = Launcher(jump_pipeline(cfg, args.backend, bag_dir, form=args.pipeline),
+    launcher = Launcher(jump_pipeline(cfg, args.backend, bag_dir, extra, form=args.pipeline),
                         log_dir=out_dir / "logs")
     print(f"[evrr_jump] starting pipeline ({args.pipeline}, {args.backend} backend), logs in "
           f"{out_dir / 'logs'}", flush=True)
@@ -192,6 +202,9 @@ def main(argv: list[str] | None = None) -> int:
     t_end = time.monotonic() + args.timeout
     try:
         code = run_sequence(op, launcher, interrupted, t_end)
+        failed = launcher.failed()
+        if code and failed is not None and failed.process.returncode == EXIT_CONFIG_ERROR:
+            code = EXIT_CONFIG_ERROR  # a node refused its configuration: bad input, exit 2
     finally:
         executor.shutdown(timeout_sec=1.0)  # before rclpy.shutdown, or the process aborts
         op.destroy_node()
@@ -211,11 +224,14 @@ def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
     def left() -> float:
         return max(0.0, t_end - time.monotonic())
 
+    reported: list[str] = []
+
     def alive() -> bool:
         failed = launcher.failed()
-        if failed is not None:
-            print(f"error: node {failed.spec.name} exited ({failed.process.returncode}); "
-                  f"see its log", file=sys.stderr)
+        if failed is not None and not reported:  # once, with the cause from its log
+            reported.append(failed.spec.name)
+            print(f"error: node {failed.spec.name} exited ({failed.process.returncode}): "
+                  f"{failure_cause(failed)}", file=sys.stderr)
         return failed is None and not interrupted.is_set()
 
     # Readiness: the driver streams motor state, the controller has latched its phase and the
@@ -255,6 +271,19 @@ def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
     if report is None or not math.isfinite(report.estimated_height_m):
         return 1
     return 0
+
+
+def failure_cause(node: RunningNode) -> str:
+    """The 'error:' lines a node printed before it exited (its own words), else its last
+    line, and where its whole log is."""
+    where = f"log {node.log_path}" if node.log_path is not None else "no log kept"
+    try:
+        lines = node.log_path.read_text(errors="replace").splitlines() if node.log_path else []
+    except OSError:
+        lines = []
+    errors = [ln.strip() for ln in lines if ln.startswith("error:")]
+    said = errors[-3:] or lines[-1:]
+    return ("; ".join(said) + f" ({where})") if said else where
 
 
 def analyse(bag_dir: Path, out_dir: Path) -> int:

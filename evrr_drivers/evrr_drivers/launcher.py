@@ -23,7 +23,15 @@ from typing import IO
 from evrr_msgs_py.ros_env import RosEnvironmentError, child_environment
 from evrr_msgs_py.runtime import EXIT_WITH_PARENT_VAR
 
-from .bringup import PIPELINE_FORMS, NodeSpec, config_dir, jump_pipeline, resolve_executable
+from .bringup import (
+    OVERRIDE_NODES,
+    PIPELINE_FORMS,
+    NodeSpec,
+    config_dir,
+    jump_pipeline,
+    parse_overrides,
+    resolve_executable,
+)
 
 STOP_ORDER = ("jump_controller", "driver_node", "jump_pipeline", "monitor")
 
@@ -103,10 +111,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config-dir", type=Path, default=None, help="params files directory")
     parser.add_argument("--bag-dir", type=Path, default=None, help="where the monitor records")
     parser.add_argument("--log-dir", type=Path, default=None, help="per-node log files")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="NODE:PARAM=VALUE",
+                        help="parameter override on top of the params files (NODE: "
+                             f"{', '.join(OVERRIDE_NODES)})")
     args = parser.parse_args(argv)
     try:
+        extra = parse_overrides(args.overrides)
+    except ValueError as exc:
+        parser.error(str(exc))
+    try:
         launcher = Launcher(jump_pipeline(args.config_dir or config_dir(), args.backend,
-                                          args.bag_dir, form=args.pipeline), log_dir=args.log_dir)
+                                          args.bag_dir, extra, form=args.pipeline),
+                            log_dir=args.log_dir)
         launcher.start()
     except (RosEnvironmentError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -124,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     if failed is not None:
         print(f"error: node '{failed.spec.name}' exited with {failed.process.returncode}; "
               "stopped the others", file=sys.stderr)
-        return 1
+        # A node that refused its configuration makes this bad input too.
+        return 2 if failed.process.returncode == 2 else 1
     return 0 if all(c in (0, -signal.SIGINT) for c in codes.values()) else 1
 
 

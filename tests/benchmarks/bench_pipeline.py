@@ -95,7 +95,6 @@ PERIOD_NS = 1_000_000  # the driver's control_rate_hz in config/driver.yaml
 TAIL_S = 1.2  # after the jump: one more /diagnostics from every node
 DIAG_WAIT_S = 5.0  # longest extension of the window until two statuses of each node are in
 RT_PATH_NODES = ("jump_pipeline", "driver_node", "jump_controller")  # --rt-threads targets
-OVERRIDE_NODES = ("driver_node", "jump_controller", "monitor")
 DRIVER_LOOP_DIAG = "evrr/driver_loop"
 DRIVER_WATCHDOG_DIAG = "evrr/driver_watchdog"
 MONITOR_DIAG = "evrr/monitor"
@@ -886,14 +885,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         p.error(f"--domain {args.domain}: allowed 0..{DOMAIN_ID_MAX}")
     if not (math.isfinite(args.seconds) and 0.2 <= args.seconds <= 3600):
         p.error(f"--seconds {args.seconds}: allowed 0.2..3600")
-    args.extra = {}
-    for item in args.overrides:
-        node, sep1, rest = item.partition(":")
-        key, sep2, value = rest.partition("=")
-        if not (sep1 and sep2 and node in OVERRIDE_NODES and key):
-            p.error(f"--set {item!r}: expected NODE:PARAM=VALUE with NODE one of "
-                    f"{', '.join(OVERRIDE_NODES)}")
-        args.extra.setdefault(node, {})[key] = value
+    from evrr_drivers.bringup import parse_overrides
+
+    try:
+        args.extra = parse_overrides(args.overrides)
+    except ValueError as exc:
+        p.error(str(exc))
     if not 0 <= args.rt_threads <= 99:
         p.error(f"--rt-threads {args.rt_threads}: allowed 0..99")
     if not 1 <= args.attempts <= 10:
