@@ -607,6 +607,20 @@ def test_a_pdo_mapping_the_drive_rejects_is_named_and_the_drive_stays_disabled(
         assert_left_disabled(slave)
 
 
+def open_refused(match: str, overrides=None, **config: object) -> EmulatedElmoSlave:
+    """open() against an emulated slave fails with a DriveConfigError matching `match` and
+    leaves the drive disabled; returns the (stopped) slave."""
+    channel = channel_name()
+    with EmulatedElmoSlave(sim_device(), channel=channel, overrides=overrides) as slave:
+        drive = CanopenDrive({"canopen.interface": "virtual", "canopen.channel": channel,
+                              "canopen.sdo_timeout_s": 2.0, **config})
+        with pytest.raises(DriveConfigError, match=match):
+            drive.open()
+        drive.close()
+        assert_left_disabled(slave)
+    return slave
+
+
 @pytest.mark.parametrize("overrides, names", [
     ({(0x6075, 0): 0}, r"0x6075.*= 0"),
     ({(0x608F, 1): 100_000}, r"0x608F"),
@@ -614,27 +628,12 @@ def test_a_pdo_mapping_the_drive_rejects_is_named_and_the_drive_stays_disabled(
     ({(0x6502, 0): 0x0000000D}, r"0x6502.*cyclic synchronous torque"),
 ])
 def test_units_or_device_that_do_not_add_up_are_named(overrides, names) -> None:
-    channel = channel_name()
-    with EmulatedElmoSlave(sim_device(), channel=channel, overrides=overrides) as slave:
-        drive = CanopenDrive({"canopen.interface": "virtual", "canopen.channel": channel,
-                              "canopen.sdo_timeout_s": 2.0})
-        with pytest.raises(DriveConfigError, match=names):
-            drive.open()
-        drive.close()
-        assert_left_disabled(slave)
+    open_refused(names, overrides)
 
 
 def test_peak_current_beyond_int16_per_mille_of_rated_is_named() -> None:
-    channel = channel_name()
     # A drive configured with a 1 A rated current cannot be commanded 92 A in per-mille.
-    with EmulatedElmoSlave(sim_device(), channel=channel,
-                           overrides={(0x6075, 0): 1000}) as slave:
-        drive = CanopenDrive({"canopen.interface": "virtual", "canopen.channel": channel,
-                              "canopen.sdo_timeout_s": 2.0, "peak_current": 92.0})
-        with pytest.raises(DriveConfigError, match=r"peak_current.*32767 per-mille"):
-            drive.open()
-        drive.close()
-        assert_left_disabled(slave)
+    open_refused(r"peak_current.*32767 per-mille", {(0x6075, 0): 1000}, peak_current=92.0)
 
 
 def test_the_master_current_limit_is_the_drive_limit_too() -> None:
@@ -652,16 +651,10 @@ def test_the_master_current_limit_is_the_drive_limit_too() -> None:
 
 
 def test_a_current_limit_beyond_the_drive_peak_is_refused_before_anything_moves() -> None:
-    channel = channel_name()
     # The emulated drive's peak is 92 A (3067 per-mille of 30 A): it aborts 0x6073 = 3333.
-    with EmulatedElmoSlave(sim_device(), channel=channel) as slave:
-        drive = CanopenDrive({"canopen.interface": "virtual", "canopen.channel": channel,
-                              "canopen.sdo_timeout_s": 2.0, "max_current_a": 100.0})
-        with pytest.raises(DriveConfigError, match=r"iq_limit_a.*refused 0x6073 max current = 3333.*too high"):
-            drive.open()
-        drive.close()
-        assert_left_disabled(slave)
-        assert slave.max_current_permille == 3067
+    slave = open_refused(r"iq_limit_a.*refused 0x6073 max current = 3333.*too high",
+                         max_current_a=100.0)
+    assert slave.max_current_permille == 3067
 
 
 def test_a_silent_drive_never_blocks_the_loop_and_becomes_disconnected() -> None:
