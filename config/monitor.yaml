@@ -9,7 +9,7 @@ monitor:
     bag_chunk_size: 65536      # [1024, 67108864] bytes per MCAP chunk: a crash loses at most the chunk being filled
     bag_flush_period: 0.25     # [0.001, 60] s: an unfinished chunk is written out after this long
     bag_queue_size: 200000     # [1000, 1e7] messages the writer thread may fall behind before dropping (warned)
-    subscription_depth: 1000   # [10, 100000] history depth of the monitor's and the recorder's subscriptions
+    subscription_depth: 10000  # [10, 100000] history depth of the monitor's and the recorder's subscriptions
     min_ratio: 0.5             # [1e-6, 100] floor of |k(q2)| in omega_J = omega_m / k (k >= 1.28 inside the travel)
     report_max_samples: 120000 # [1000, 1e7] motor-state samples kept for one jump's report
     diagnostics_period: 1.0    # [0.1, 60] s between the monitor's /diagnostics statuses

@@ -11,19 +11,19 @@ from rclpy.qos import (
 
 # The driver's state stream: the source of truth the recorder must hold completely. A reliable
 # keep-last writer overwrites samples a slow reader has not acknowledged, so the writer keeps
-# 1 s of history (measured at load 6-8 on 2 cores with 100: 2 and once 495 of ~2600 samples
-# lost by the recorder, the same stamps on every stream of the driver).
+# 10 s of history (measured on 2 cores: with 100, 2 and once 495 of ~2600 samples lost by the
+# recorder at load 6-8; with 1000, 1 of 2869 in CI, the monitor then ~1 s behind the stream).
 STATE_STREAM = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
+    depth=10000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
 # Commands answering a state: the newest wins, but every one is recorded, so reliable with the
-# same 1 s of history for a recorder that falls behind.
+# same 10 s of history for a recorder that falls behind.
 COMMAND_STREAM = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
+    depth=10000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )

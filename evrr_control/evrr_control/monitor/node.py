@@ -69,8 +69,8 @@ MONITOR_PARAM_SPECS: list[ParamSpec] = [
               unit="s", min=0.001, max=60.0),
     ParamSpec("bag_queue_size", 200000, "messages the writer thread may fall behind before "
               "dropping (counted, warned)", min=1000, max=10_000_000),
-    ParamSpec("subscription_depth", 1000, "history depth of the monitor's and the recorder's "
-              "subscriptions: samples that may queue while the process is busy",
+    ParamSpec("subscription_depth", 10000, "history depth of the monitor's and the recorder's "
+              "subscriptions: samples that may queue while the process is busy (10 s at 1 kHz)",
               min=10, max=100_000),
     ParamSpec("min_ratio", DEFAULT_MIN_RATIO, "floor of |k(q2)| in omega_J = omega_m / k "
               "(guarded division; k >= 1.28 inside the platform's travel)", min=1e-6, max=100.0),

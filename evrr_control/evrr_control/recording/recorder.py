@@ -22,7 +22,7 @@ from rclpy.serialization import serialize_message
 
 from .mcap_bag import BagSummary, BagTopic, McapBagWriter, exact_cdr, qos_to_dict, type_name_of
 
-DEFAULT_DEPTH_FLOOR = 1000
+DEFAULT_DEPTH_FLOOR = 10000
 
 
 def serialize_for_bag(msg) -> bytes:
