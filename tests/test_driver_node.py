@@ -841,8 +841,9 @@ def _enable_and_get_current(rig: TopicRig, iq: float, attempts: int = 3) -> int:
 def test_node_sim_non_finite_command_safe_stops(topic_rig, bad):
     rig = topic_rig(**SIM_FAST, **TOLERANT)
     for _attempt in range(3):
-        _enable_and_get_current(rig, 3.0)
-        t_bad = time.monotonic_ns()
+        # From the moment the current was seen: a test process that stalls before sending the
+        # bad command lets the watchdog (100 ms) stop the drive first, and that stop must count.
+        t_bad = _enable_and_get_current(rig, 3.0)
         rig.command(bad)
         assert rig.status.wait_for(
             lambda r, t=t_bad: any(x.recv_ns > t and x.value.safe_stop for x in r), 5.0)
