@@ -869,9 +869,15 @@ def test_node_sim_non_finite_reject_policy_clamp_and_events_executor(topic_rig):
     # Beyond the 10 A limit: clamped.
     assert rig.command_until(50.0, rig.seen_iq(10.0, t0), keep_enabled=True)
     assert rig.command_until(-50.0, rig.seen_iq(-10.0, t0), keep_enabled=True)
-    for _ in range(5):
-        rig.command(math.nan)
-        time.sleep(0.005)
+    for _attempt in range(3):
+        for _ in range(5):
+            rig.command(math.nan)
+            time.sleep(0.005)
+        if int(rig.diag_after(time.monotonic_ns(), LOOP_DIAG_NAME)["commands_non_finite"]):
+            break
+        # A stall of this process let the watchdog stop the drive first (the NaNs were then
+        # ignored under the safe stop): current again, then the NaNs again.
+        rig.command_until(-50.0, rig.seen_iq(-10.0, time.monotonic_ns()), keep_enabled=True)
     rig.command_until(-50.0, lambda: False, timeout=1.0, keep_enabled=True)
     rig.request(DriveRequestKind.DISABLE)
     states = rig.states_since(t0)
