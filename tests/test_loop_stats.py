@@ -32,6 +32,8 @@ from evrr_drivers.watchdog import Watchdog, WatchdogState
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.support.ros_processes import thread_policy
+
 PERIOD = 1_000_000  # ns
 
 
@@ -430,10 +432,6 @@ def test_unpermitted_realtime_settings_warn_instead_of_failing():
     assert any("cpu_affinity" in w for w in report.warnings)
 
 
-def _policy(tid: int) -> tuple[int, int]:
-    return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
-
-
 def test_loop_raises_the_other_threads_while_it_runs_and_sets_them_back():
     """executor_sched_priority: every SCHED_OTHER thread of the process (here the test's own
     and a waiting helper, in the node the executor and the middleware's) runs SCHED_FIFO at
@@ -442,7 +440,7 @@ def test_loop_raises_the_other_threads_while_it_runs_and_sets_them_back():
     helper = threading.Thread(target=release.wait, daemon=True)
     helper.start()
     me, other = threading.get_native_id(), helper.native_id
-    assert _policy(me)[0] == _policy(other)[0] == os.SCHED_OTHER
+    assert thread_policy(me)[0] == thread_policy(other)[0] == os.SCHED_OTHER
     loop = PeriodicLoop(lambda d, w: None,
                         RtSettings(PERIOD, sched_priority=50, executor_sched_priority=40))
     try:
@@ -450,11 +448,11 @@ def test_loop_raises_the_other_threads_while_it_runs_and_sets_them_back():
         if not report.sched_fifo:
             pytest.skip(f"SCHED_FIFO not permitted here: {report.warnings}")
         assert report.others_fifo >= 2, report
-        assert _policy(me) == _policy(other) == (os.SCHED_FIFO, 40)
+        assert thread_policy(me) == thread_policy(other) == (os.SCHED_FIFO, 40)
     finally:
         loop.stop()
         release.set()
-    assert _policy(me) == (os.SCHED_OTHER, 0)
+    assert thread_policy(me) == (os.SCHED_OTHER, 0)
     helper.join(5.0)
 
 
@@ -464,4 +462,4 @@ def test_other_threads_are_left_alone_without_a_fifo_loop():
                         max_cycles=5)
     report = loop.start()
     loop.join(5.0)
-    assert report.others_fifo == 0 and _policy(threading.get_native_id())[0] == os.SCHED_OTHER
+    assert report.others_fifo == 0 and thread_policy(threading.get_native_id())[0] == os.SCHED_OTHER

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import rclpy
 from evrr_msgs_py.ros_env import RosEnvironmentError, apply_network_defaults
-from evrr_msgs_py.runtime import EXIT_CONFIG_ERROR
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -30,7 +29,7 @@ from evrr_msgs_py import (
 )
 
 from .bringup import OVERRIDE_NODES, PIPELINE_FORMS, config_dir, jump_pipeline, parse_overrides
-from .launcher import Launcher, RunningNode
+from .launcher import Launcher, RunningNode, failure_exit_code
 
 # evrr_model.md §7: what the paper measured on the 1-DOF platform.
 PAPER_MEASURED = {
@@ -203,8 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code = run_sequence(op, launcher, interrupted, t_end)
         failed = launcher.failed()
-        if code and failed is not None and failed.process.returncode == EXIT_CONFIG_ERROR:
-            code = EXIT_CONFIG_ERROR  # a node refused its configuration: bad input, exit 2
+        if code and failed is not None:
+            code = failure_exit_code(failed)
     finally:
         executor.shutdown(timeout_sec=1.0)  # before rclpy.shutdown, or the process aborts
         op.destroy_node()

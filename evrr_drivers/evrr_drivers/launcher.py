@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import IO
 
 from evrr_msgs_py.ros_env import RosEnvironmentError, child_environment
-from evrr_msgs_py.runtime import EXIT_WITH_PARENT_VAR
+from evrr_msgs_py.runtime import EXIT_CONFIG_ERROR, EXIT_RUNTIME_ERROR, EXIT_WITH_PARENT_VAR
 
 from .bringup import (
     OVERRIDE_NODES,
@@ -41,6 +41,12 @@ class RunningNode:
     spec: NodeSpec
     process: subprocess.Popen
     log_path: Path | None
+
+
+def failure_exit_code(node: RunningNode) -> int:
+    """The exit code for a run a node ended: 2 (bad input) when it refused its configuration,
+    else 1."""
+    return EXIT_CONFIG_ERROR if node.process.returncode == EXIT_CONFIG_ERROR else EXIT_RUNTIME_ERROR
 
 
 class Launcher:
@@ -141,8 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     if failed is not None:
         print(f"error: node '{failed.spec.name}' exited with {failed.process.returncode}; "
               "stopped the others", file=sys.stderr)
-        # A node that refused its configuration makes this bad input too.
-        return 2 if failed.process.returncode == 2 else 1
+        return failure_exit_code(failed)
     return 0 if all(c in (0, -signal.SIGINT) for c in codes.values()) else 1
 
 

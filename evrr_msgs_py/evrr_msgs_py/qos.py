@@ -9,68 +9,36 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
+
+def _keep_last(depth: int, reliability: ReliabilityPolicy = ReliabilityPolicy.RELIABLE,
+               durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> QoSProfile:
+    # Every contract profile keeps the last `depth` samples; they differ in depth,
+    # reliability and durability only.
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
+                      durability=durability)
+
 # The driver's state stream: the source of truth the recorder must hold completely. A reliable
 # keep-last writer overwrites samples a slow reader has not acknowledged, so the writer keeps
 # 10 s of history (measured on 2 cores: with 100, 2 and once 495 of ~2600 samples lost by the
 # recorder at load 6-8; with 1000, 1 of 2869 in CI, the monitor then ~1 s behind the stream).
-STATE_STREAM = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+STATE_STREAM = _keep_last(10000)
 # Commands answering a state: the newest wins, but every one is recorded, so reliable with the
 # same 10 s of history for a recorder that falls behind.
-COMMAND_STREAM = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+COMMAND_STREAM = _keep_last(10000)
 # The controller's intake of the state stream: every state in order (take-off is detected on
 # the sample), but a controller more than 100 ms behind drops the oldest instead of answering
 # ever older states the driver would discard anyway.
-STATE_INTAKE = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+STATE_INTAKE = _keep_last(100)
 # The driver's own intake of the command stream: only the newest command counts, so a lagging
 # executor must not hand over stale commands oldest-first (measured, separate processes on a
 # loaded 2-core host: p99 command age 105 ms at depth 100, 5-16 ms at depth 1). Reliable like
 # the publisher, so it matches COMMAND_STREAM.
-COMMAND_INTAKE = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+COMMAND_INTAKE = _keep_last(1)
 # Derived 1 kHz quantities for display: a dropped sample is harmless (sensor-data style).
-SENSOR_DATA = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.BEST_EFFORT,
-    durability=DurabilityPolicy.VOLATILE,
-)
+SENSOR_DATA = _keep_last(10, ReliabilityPolicy.BEST_EFFORT)
 # Latched state: a late subscriber gets the newest value(s).
-LATCHED = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-LATCHED_SINGLE = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+LATCHED = _keep_last(10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED_SINGLE = _keep_last(1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Operator requests (enable, start a jump): none may be lost.
-REQUEST = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+REQUEST = _keep_last(10)
 DIAGNOSTICS = REQUEST

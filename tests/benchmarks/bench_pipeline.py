@@ -132,16 +132,6 @@ def fifo_threads(pid: int) -> int:
     return count
 
 
-def make_threads_fifo(pid: int, priority: int) -> int:
-    """Experiment (--rt-threads): SCHED_FIFO `priority` for every SCHED_OTHER thread of a
-    process we started (what driver_node's executor_sched_priority does for its own process),
-    so that a thread holding the GIL is not preempted by the machine's other load while the
-    FIFO loop thread waits for it. Returns the threads changed."""
-    from evrr_msgs_py.sched import raise_threads
-
-    return len(raise_threads(priority, pid)[0])
-
-
 def system_cpu() -> tuple[float, float]:
     """(busy, total) jiffies of all CPUs from /proc/stat."""
     parts = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
@@ -401,8 +391,12 @@ def run_form(form: str, args: argparse.Namespace, work: Path,
             raise BenchError(f"pipeline did not come up in {args.startup_timeout:g} s ({why})")
         time.sleep(0.5)  # endpoint matching settles after discovery
         if args.rt_threads:
+            # What driver_node's executor_sched_priority does for its own process, applied
+            # from outside to every SCHED_OTHER thread of the driver and controller processes.
+            from evrr_msgs_py.sched import raise_threads
+
             pids = pipeline.pids()
-            data.rt_threads_set = {n: make_threads_fifo(pids[n], args.rt_threads)
+            data.rt_threads_set = {n: len(raise_threads(args.rt_threads, pids[n])[0])
                                    for n in RT_PATH_NODES if n in pids}
 
         # ---- the window: 'position', hold in READY; a fault is recorded, reset, re-positioned

@@ -212,14 +212,18 @@ class TopicProbe:
         return self.wait_for(lambda r: len(r) >= count, timeout)
 
 
+def thread_policy(tid: int) -> tuple[int, int]:
+    """(scheduling policy, priority) of one thread."""
+    return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+
+
 def thread_policies(pid: int) -> dict[tuple[int, str], tuple[int, int]]:
     """{(thread id, thread name): (scheduling policy, priority)} of a running process."""
     policies = {}
     for task in Path(f"/proc/{pid}/task").iterdir():
         with contextlib.suppress(ProcessLookupError, FileNotFoundError):
             tid = int(task.name)
-            policies[(tid, (task / "comm").read_text().strip())] = (
-                os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+            policies[(tid, (task / "comm").read_text().strip())] = thread_policy(tid)
     return policies
 
 

@@ -83,8 +83,7 @@ class JumpControllerNode(EvrrNode):
             self._effects_ready = self.create_guard_condition(self._drain_effects)
         else:
             # The contract's intake profile, not the stream's: see qos.STATE_INTAKE.
-            self.create_subscription(MOTOR_STATE.msg_type, MOTOR_STATE.name,
-                                     self._on_motor_state, qos.STATE_INTAKE)
+            self._subscribe(MOTOR_STATE, self._on_motor_state, qos.STATE_INTAKE)
         self._subscribe(DRIVE_STATUS, self._on_drive_status)
         self._subscribe(JUMP_COMMAND, self._on_jump_command)
         # The driver has its own (faster) command watchdog; this one catches a dead state stream.
@@ -111,8 +110,9 @@ class JumpControllerNode(EvrrNode):
     def _publisher(self, spec: TopicSpec):
         return self.create_publisher(spec.msg_type, spec.name, spec.qos)
 
-    def _subscribe(self, spec: TopicSpec, callback) -> None:
-        self.create_subscription(spec.msg_type, spec.name, callback, spec.qos)
+    def _subscribe(self, spec: TopicSpec, callback, qos_profile=None) -> None:
+        self.create_subscription(spec.msg_type, spec.name, callback,
+                                 spec.qos if qos_profile is None else qos_profile)
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_motor_state(self, msg) -> None:

@@ -223,10 +223,6 @@ class SimulatedElmoDrive:
     def plant_state(self) -> Any:
         return self.plant.state
 
-    @property
-    def sampled(self) -> tuple[int, int, int]:
-        """(position_counts, velocity_counts_s, current_permille) of the last feedback."""
-        return self._feedback
 
     @property
     def position_counts(self) -> int:
