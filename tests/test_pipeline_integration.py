@@ -93,7 +93,12 @@ KILL_AFTER_BURST_COMMANDS = 20
 # A run that faults on a timing symptom of a loaded host (a stalled loop: stale state, the
 # command watchdog) before finishing is tried once more; a second failure fails its tests.
 RUN_ATTEMPTS = 2
-LOAD_SYMPTOMS = ("stale motor state", "watchdog: no fresh current command")
+# Faults that say the host stalled, not that the pipeline is wrong: a run ending in one is made
+# once more. DISCONNECTED: the emulated Elmo lives in the driver's process, so a stall of the
+# process for canopen.max_missed_cycles periods looks like a lost bus (seen once in a fresh-clone
+# run, during positioning). Only the separate-process form may end skipped; the others fail.
+LOAD_SYMPTOMS = ("stale motor state", "watchdog: no fresh current command",
+                 "drive left OPERATION_ENABLED: DISCONNECTED")
 
 
 def _load_symptom(exc: BaseException) -> bool:
