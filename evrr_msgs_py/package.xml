@@ -14,6 +14,7 @@
   <depend>diagnostic_msgs</depend>
   <depend>std_srvs</depend>
   <depend>builtin_interfaces</depend>
+  <depend>rosgraph_msgs</depend>
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

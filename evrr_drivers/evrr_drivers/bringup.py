@@ -58,6 +58,7 @@ def config_dir() -> Path:
 
 
 PIPELINE_FORMS = ("composed", "processes")
+CLOCKS = ("realtime", "lockstep")
 
 
 OVERRIDE_NODES = ("driver_node", "jump_controller", "monitor")
@@ -77,26 +78,46 @@ def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, str]]:
     return extra
 
 
+def lockstep_overrides(form: str, operators: Sequence[str] = ()) -> dict[str, dict[str, str]]:
+    """What `clock: lockstep` sets on every node of a pipeline: use_sim_time everywhere, the
+    driver's clock and its participants (the monitor; a separate controller, which also
+    answers every state; the operators that schedule commands, e.g. evrr_jump's)."""
+    participants = ["monitor", *(["jump_controller"] if form == "processes" else []),
+                    *operators]
+    driver = {"use_sim_time": "true", "clock": "lockstep",
+              "lockstep.participants": "[" + ", ".join(f"'{p}'" for p in participants) + "]",
+              "lockstep.command_source": "jump_controller" if form == "processes" else "''"}
+    return {"driver_node": driver, "jump_controller": {"use_sim_time": "true"},
+            "monitor": {"use_sim_time": "true"}}
+
+
 def jump_pipeline(
     config: Path | None = None,
     backend: str = "sim",
     bag_dir: Path | None = None,
     extra: dict[str, dict[str, str]] | None = None,
     form: str = "composed",
+    clock: str = "realtime",
+    operators: Sequence[str] = (),
 ) -> list[NodeSpec]:
     """The monitor (recorder) first, then the driver (the 1 kHz clock) and the controller:
     composed in one process (jump_pipeline: the controller stepped in the driver's cycle, no
-    DDS hop on the 1 kHz path) or as two processes (driver_node, jump_controller)."""
+    DDS hop on the 1 kHz path) or as two processes (driver_node, jump_controller).
+    clock='lockstep': simulation time owned by the driver (lockstep_overrides); `operators`
+    are further lockstep participants (nodes that hold the clock for their commands)."""
     if form not in PIPELINE_FORMS:
         raise ValueError(f"pipeline form {form!r} unknown; allowed: {', '.join(PIPELINE_FORMS)}")
+    if clock not in CLOCKS:
+        raise ValueError(f"clock {clock!r} unknown; allowed: {', '.join(CLOCKS)}")
     cfg = config or config_dir()
     shared = cfg / SHARED_PARAMS
     extra = extra or {}
-    monitor = dict(extra.get("monitor", {}))
+    base = lockstep_overrides(form, operators) if clock == "lockstep" else {}
+    monitor = {**base.get("monitor", {}), **extra.get("monitor", {})}
     if bag_dir is not None:
         monitor["bag_dir"] = str(bag_dir)
-    driver = {"backend": backend, **extra.get("driver_node", {})}
-    controller = dict(extra.get("jump_controller", {}))
+    driver = {"backend": backend, **base.get("driver_node", {}), **extra.get("driver_node", {})}
+    controller = {**base.get("jump_controller", {}), **extra.get("jump_controller", {})}
     specs = [NodeSpec("evrr_control", "monitor", "monitor", (shared, cfg / "monitor.yaml"),
                       {"monitor": monitor})]
     if form == "composed":

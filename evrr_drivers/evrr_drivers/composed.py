@@ -24,7 +24,7 @@ def compose() -> list[EvrrNode]:
     # The controller validates its configuration first: a bad one never enables anything.
     controller = JumpControllerNode(composed=True)
     try:
-        driver = DriverNode(cycle_hook=controller.cycle_hook())
+        driver = DriverNode(cycle_hook=controller.cycle_hook(), bind_cycle=controller.bind_cycle)
     except BaseException:
         controller.destroy_node()
         raise

@@ -49,6 +49,7 @@ from typing import Any
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from evrr_control.platform_params import MODEL_PARAM_SPECS, build_platform
+from evrr_control.recording.recorder import CdrTemplate, serialize_for_bag
 from evrr_msgs_py.drive import (
     ContractError,
     CurrentCommand,
@@ -58,6 +59,7 @@ from evrr_msgs_py.drive import (
     DriveStatus,
     MotorState,
 )
+from evrr_msgs_py.lockstep import CLOCK_CHOICES, LockstepPermit
 from evrr_msgs_py.params import ParameterConfigError, ParamSpec, declare_parameters
 from evrr_msgs_py.params_file import load_params_file
 from evrr_msgs_py.runtime import (
@@ -69,13 +71,15 @@ from evrr_msgs_py.runtime import (
 )
 from evrr_msgs_py.sim import SimTruth
 from evrr_msgs_py.stamps import time_from_ns
+from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 
 from evrr_msgs_py import qos, topics
 
-from .canopen_backend.config import CANOPEN_PARAM_SPECS, MAX_CURRENT_KEY
+from .canopen_backend.config import CANOPEN_PARAM_SPECS, LOCKSTEP_REPLY_KEY, MAX_CURRENT_KEY
 from .command_slot import MAX_AGE_LIMIT, CommandSelector, CommandSlot, Outcome
 from .drive import BACKENDS, Drive, DriveConfigError, DriveError, DriveFeedback, make_drive
+from .lockstep_clock import LockstepGate, LockstepLoop, LostParticipant
 from .loop_stats import CommandStats, LoopStats
 from .rt_loop import PeriodicLoop, RtSettings, RtSetupError, parse_affinity
 from .watchdog import Watchdog, WatchdogState
@@ -126,6 +130,24 @@ DRIVER_PARAM_SPECS: list[ParamSpec] = [
               "us", min=0, max=200),
     ParamSpec("executor", "single", "rclpy executor serving subscriptions and timers",
               choices=("single", "events")),
+    ParamSpec("clock", "realtime",
+              "realtime: the 1 kHz loop on the machine's clock (hardware); lockstep: simulated "
+              "backends only, the driver owns simulation time (/clock) and advances one period "
+              "when every participant lets it (evrr_msgs_py.lockstep)", choices=CLOCK_CHOICES),
+    ParamSpec("lockstep.participants", ["monitor"],
+              "lockstep: nodes whose permits on /evrr/lockstep the clock waits for (a paused "
+              "start until each has sent one); [''] = none"),
+    ParamSpec("lockstep.command_source", "",
+              "lockstep: the participant that answers every motor state with a current "
+              "command (a separate-process controller); the clock waits for each answer. "
+              "'' = none (composed: the controller is stepped inside the cycle)"),
+    ParamSpec("lockstep.timeout_ms", 5000.0,
+              "lockstep: a participant holding the clock (or an answer missing) this long in "
+              "wall-clock time is lost: fault, safe stop, the clock goes on without it", "ms",
+              min=1.0, max=3_600_000.0),
+    ParamSpec("lockstep.real_time_factor", 0.0,
+              "lockstep: simulation time per wall-clock time at most (0: as fast as the "
+              "participants allow)", min=0.0, max=1000.0),
 ]
 
 # The simulated Elmo's settings (evrr_drivers.sim.SimElmoConfig), 'sim.' + field name.
@@ -183,6 +205,15 @@ class DriverConfig:
     max_age_cycles: int
     rt: RtSettings
     executor: str
+    clock: str = "realtime"
+    lockstep_participants: tuple[str, ...] = ()
+    lockstep_command_source: str = ""
+    lockstep_timeout_ns: int = 5_000_000_000
+    lockstep_real_time_factor: float = 0.0
+
+    @property
+    def lockstep(self) -> bool:
+        return self.clock == "lockstep"
 
     @property
     def period_s(self) -> float:
@@ -209,8 +240,25 @@ class DriverConfig:
                 f"node '{NODE_NAME}': watchdog_ms = {values['watchdog_ms']} is shorter than one "
                 f"control period ({period_ns / 1e6:g} ms at control_rate_hz = {rate})"
             )
+        clock = str(values["clock"])
+        backend = str(values["backend"])
+        if clock == "lockstep" and not _simulated(backend, values):
+            raise ParameterConfigError(
+                f"node '{NODE_NAME}': parameter 'clock' = 'lockstep' needs a simulated drive, "
+                f"but backend '{backend}' without canopen.emulate drives real hardware "
+                "(use clock: realtime, or canopen.emulate: true)")
+        participants = tuple(str(p) for p in values["lockstep.participants"] if str(p))
+        source = str(values["lockstep.command_source"])
+        if len(set(participants)) != len(participants):
+            raise ParameterConfigError(
+                f"node '{NODE_NAME}': parameter 'lockstep.participants' names a node twice: "
+                f"{list(participants)}")
+        if source and source not in participants:
+            raise ParameterConfigError(
+                f"node '{NODE_NAME}': parameter 'lockstep.command_source' = {source!r} must be "
+                f"one of lockstep.participants {list(participants)}")
         return cls(
-            backend=str(values["backend"]),
+            backend=backend,
             period_ns=period_ns,
             watchdog_ns=watchdog_ns,
             iq_limit_a=float(values["iq_limit_a"]),
@@ -218,11 +266,21 @@ class DriverConfig:
             max_age_cycles=int(values["command_max_age_cycles"]),
             rt=rt,
             executor=str(values["executor"]),
+            clock=clock,
+            lockstep_participants=participants,
+            lockstep_command_source=source,
+            lockstep_timeout_ns=round(float(values["lockstep.timeout_ms"]) * 1e6),
+            lockstep_real_time_factor=float(values["lockstep.real_time_factor"]),
         )
 
 
-def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_s: float
-                 ) -> dict[str, Any]:
+def _simulated(backend: str, values: Mapping[str, Any]) -> bool:
+    """Whether the backend drives simulated hardware only (lockstep is allowed)."""
+    return backend == "sim" or (backend == "canopen" and bool(values.get("canopen.emulate")))
+
+
+def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_s: float,
+                 lockstep_reply_timeout_s: float = 0.0) -> dict[str, Any]:
     """The mapping make_drive() gets: the backend's own keys, the control period, the model."""
     if backend == "sim":
         cfg: dict[str, Any] = {"control_period": period_s, "platform": platform}
@@ -238,6 +296,10 @@ def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_
     cfg = drive_config("sim", values, platform, period_s)
     cfg.update({k: v for k, v in values.items() if k.startswith("canopen.")})
     cfg[MAX_CURRENT_KEY] = float(values["iq_limit_a"])  # the drive enforces it too (0x6073)
+    if lockstep_reply_timeout_s > 0.0:
+        # Lockstep: the emulated slave's answer is waited for, not timed (its thread may be
+        # descheduled for longer than a period on a loaded host; nothing real waits meanwhile).
+        cfg[LOCKSTEP_REPLY_KEY] = lockstep_reply_timeout_s
     return cfg
 
 
@@ -285,52 +347,30 @@ def executor_choice(argv: Sequence[str]) -> str:
     return str(value)
 
 
-# ------------------------------------------------------------------------------ message writers
-class _MotorStateWriter:
-    """MotorState messages updated in place (layout from MotorState.to_msg(); ~0.6 us instead
-    of ~5 us for a new message each cycle)."""
-
-    def __init__(self) -> None:
-        self.msg = MotorState(0, 0.0, 0.0, 0.0).to_msg()
-        self._stamp = self.msg.header.stamp
-
-    def fill(self, stamp_ns: int, fb: DriveFeedback) -> Any:
-        st = self._stamp
-        st.sec, st.nanosec = divmod(stamp_ns, 1_000_000_000)
-        m = self.msg
-        m.position[0] = fb.motor_angle
-        m.velocity[0] = fb.motor_speed
-        m.effort[0] = fb.iq_actual
-        return m
+# ------------------------------------------------------------------------------ message bytes
+# Every message of the cycle goes out as exact CDR bytes patched from a template (~1 us, where
+# filling and publishing a message object costs ~14 us), with zeroed padding: a serialized
+# message object carries whatever the middleware's buffer held before in its padding bytes,
+# so two identical runs would not record identical bytes.
+def _state_cdr() -> CdrTemplate:
+    return CdrTemplate(lambda st, v: MotorState(st, *v).to_msg(), 3)
 
 
-class _CurrentCommandWriter:
-    def __init__(self) -> None:
-        self.msg = CurrentCommand(0, 0.0).to_msg()
-        self._stamp = self.msg.header.stamp
-
-    def fill(self, answers_stamp_ns: int, iq: float) -> Any:
-        self._stamp.sec, self._stamp.nanosec = divmod(answers_stamp_ns, 1_000_000_000)
-        self.msg.effort[0] = iq
-        return self.msg
+def _command_cdr() -> CdrTemplate:
+    return CdrTemplate(lambda st, v: CurrentCommand(st, v[0]).to_msg(), 1)
 
 
-class _SimTruthWriter:
-    def __init__(self) -> None:
-        self.msg = SimTruth(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False).to_msg()
-        self._stamp = self.msg.header.stamp
+def _truth_cdr() -> CdrTemplate:
+    def build(stamp_ns: int, values) -> Any:
+        msg = SimTruth(stamp_ns, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False).to_msg()
+        msg.position = [float(v) for v in values]
+        return msg
+    return CdrTemplate(build, 7)
 
-    def fill(self, stamp_ns: int, t: SimTruth) -> Any:
-        self._stamp.sec, self._stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-        p = self.msg.position
-        p[0] = t.q2
-        p[1] = t.q2_dot
-        p[2] = t.com_height
-        p[3] = t.com_velocity
-        p[4] = t.hip_height
-        p[5] = t.ground_force
-        p[6] = 1.0 if t.in_contact else 0.0
-        return self.msg
+
+def _truth_values(t: SimTruth) -> tuple[float, ...]:
+    return (t.q2, t.q2_dot, t.com_height, t.com_velocity, t.hip_height, t.ground_force,
+            1.0 if t.in_contact else 0.0)
 
 
 # ------------------------------------------------------------------------------ the cycle
@@ -339,8 +379,8 @@ Log = Callable[[str, str], None]  # (level 'info'|'warn'|'error', text)
 
 
 class DriverCycle:
-    """Everything one control period does; ROS-free (publishing through callables), so the
-    benchmark and unit tests can run it without a node. Runs in the loop thread only; other
+    """Everything one control period does; ROS-free (publishing CDR bytes through callables),
+    so the benchmark and unit tests can run it without a node. Runs in the loop thread only; other
     threads talk to it through `slot` (commands) and `requests` (drive requests)."""
 
     def __init__(
@@ -369,9 +409,9 @@ class DriverCycle:
         self._publish_truth = publish_truth
         self._publish_command = publish_command
         self._log = log or (lambda level, text: None)
-        self._state_writer = _MotorStateWriter()
-        self._truth_writer = _SimTruthWriter()
-        self._command_writer = _CurrentCommandWriter()
+        self._state_cdr = _state_cdr()
+        self._truth_cdr = _truth_cdr()
+        self._command_cdr = _command_cdr()
         # Stamps: the monotonic wake-up time shifted to the wall clock once (cheap, monotonic).
         self.epoch_offset_ns = (time.time_ns() - time.monotonic_ns()
                                 if epoch_offset_ns is None else epoch_offset_ns)
@@ -422,14 +462,18 @@ class DriverCycle:
         iq = self._command_for_this_cycle(deadline_ns)
         fb = self.drive.exchange(iq)
         self.cycles += 1
-        self._publish_state(self._state_writer.fill(stamp_ns, fb))
+        # The drive status of this cycle goes out before its state: a separate-process
+        # controller then steps state n knowing status n (in lockstep the status publisher
+        # waits for its acknowledgements), as the composed one reads it directly.
+        self._observe_drive(fb, stamp_ns)
+        self._publish_state(self._state_cdr(stamp_ns, (fb.motor_angle, fb.motor_speed,
+                                                       fb.iq_actual)))
         self.selector.note_state(stamp_ns)
         self.last_stamp_ns = stamp_ns
-        self._observe_drive(fb, stamp_ns)
         if self._publish_truth is not None:
             truth = self.drive.sim_truth()
             if truth is not None:
-                self._publish_truth(self._truth_writer.fill(stamp_ns, truth))
+                self._publish_truth(self._truth_cdr(stamp_ns, _truth_values(truth)))
         if self.cycle_hook is not None:
             self._step_hook(stamp_ns, fb)
 
@@ -462,6 +506,11 @@ class DriverCycle:
             )
             return 0.0
         return sel.iq_in_force
+
+    def lockstep_fault(self, reason: str) -> None:
+        """A lockstep participant was lost (loop thread): the same safe stop as the
+        watchdog's, zero current from this cycle on, quick stop the next."""
+        self._safe_stop(reason, stop_now=False)
 
     def _note_clamp(self, now_ns: int) -> None:
         self._clamped_since_warn += 1
@@ -530,7 +579,7 @@ class DriverCycle:
                 stamp_ns=stamp_ns,
             )
             self.status_changes += 1
-            self._publish_status(self.status.to_msg())
+            self._publish_status(serialize_for_bag(self.status.to_msg()))
 
     def _step_hook(self, stamp_ns: int, fb: DriveFeedback) -> None:
         hook = self.cycle_hook
@@ -545,7 +594,7 @@ class DriverCycle:
         iq = float(command)
         self.hook_slot.put(stamp_ns, iq)
         if self._publish_command is not None:
-            self._publish_command(self._command_writer.fill(stamp_ns, iq))
+            self._publish_command(self._command_cdr(stamp_ns, (iq,)))
 
 
 # ------------------------------------------------------------------------------ diagnostics
@@ -628,19 +677,26 @@ class DriverNode(EvrrNode):
     """The driver node; construction either finishes with the loop running or raises with
     nothing left behind (drive closed, node destroyed)."""
 
-    def __init__(self, cycle_hook: CycleHook | None = None, **node_kwargs: Any) -> None:
+    def __init__(self, cycle_hook: CycleHook | None = None,
+                 bind_cycle: Callable[[DriverCycle], None] | None = None,
+                 **node_kwargs: Any) -> None:
+        """bind_cycle(cycle), when given, is called with the DriverCycle before its loop
+        starts (the composed controller reads the drive status and hands its drive requests
+        to the cycle directly)."""
         super().__init__(NODE_NAME, **node_kwargs)
         self.drive: Drive | None = None
-        self.loop: PeriodicLoop | None = None
+        self.loop: PeriodicLoop | LockstepLoop | None = None
         self.cycle: DriverCycle | None = None
+        self.gate: LockstepGate | None = None
         try:
-            self._start(cycle_hook)
+            self._start(cycle_hook, bind_cycle)
         except BaseException:
             self._teardown()
             self.destroy_node()
             raise
 
-    def _start(self, cycle_hook: CycleHook | None) -> None:
+    def _start(self, cycle_hook: CycleHook | None,
+               bind_cycle: Callable[[DriverCycle], None] | None) -> None:
         _normalise_affinity_override(self)
         values = declare_parameters(self, ALL_PARAM_SPECS)
         self.values = values
@@ -648,8 +704,9 @@ class DriverNode(EvrrNode):
         self.config = config
         platform = build_platform(values)
         try:
-            drive = make_drive(config.backend, drive_config(config.backend, values, platform,
-                                                            config.period_s))
+            drive = make_drive(config.backend, drive_config(
+                config.backend, values, platform, config.period_s,
+                config.lockstep_timeout_ns / 1e9 if config.lockstep else 0.0))
             self.drive = drive
             drive.open()
             # The canopen backend reads its units (0x6075) from the drive in open().
@@ -667,8 +724,13 @@ class DriverNode(EvrrNode):
 
         self._pub_state = self.create_publisher(
             topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name, topics.MOTOR_STATE.qos)
+        # Lockstep: a writer history of one sample makes Fast DDS piggyback a heartbeat on
+        # every status, so its acknowledgements come within a round trip (with the contract's
+        # 10 they wait for the periodic heartbeat, 3 s). Every status is acknowledged before
+        # the next, so none is overwritten unsent.
         self._pub_status = self.create_publisher(
-            topics.DRIVE_STATUS.msg_type, topics.DRIVE_STATUS.name, topics.DRIVE_STATUS.qos)
+            topics.DRIVE_STATUS.msg_type, topics.DRIVE_STATUS.name,
+            qos.ACKED_LATCHED if config.lockstep else topics.DRIVE_STATUS.qos)
         self._pub_command = self.create_publisher(
             topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name,
             topics.CURRENT_COMMAND.qos)
@@ -683,26 +745,56 @@ class DriverNode(EvrrNode):
         self.cycle = DriverCycle(
             drive, config,
             publish_state=self._pub_state.publish,
-            publish_status=self._pub_status.publish,
+            publish_status=self._publish_status_acked if config.lockstep
+            else self._pub_status.publish,
             publish_truth=self._pub_truth.publish if self._pub_truth is not None else None,
             publish_command=self._pub_command.publish,
             log=self._log,
             cycle_hook=cycle_hook,
+            epoch_offset_ns=0 if config.lockstep else None,  # lockstep: stamps are sim time
         )
+        if bind_cycle is not None:
+            bind_cycle(self.cycle)
         self._malformed = 0
+        # Subscriptions in this order: the executor serves ready ones in creation order, so a
+        # drive request sent before a command (or before a permit) is handled before it.
+        self.create_subscription(
+            topics.DRIVE_REQUEST.msg_type, topics.DRIVE_REQUEST.name, self._on_request,
+            topics.DRIVE_REQUEST.qos)
+        if config.lockstep:
+            self.gate = LockstepGate(config.lockstep_participants,
+                                     config.lockstep_command_source, config.lockstep_timeout_ns)
+            self._pub_clock = self.create_publisher(
+                topics.CLOCK.msg_type, topics.CLOCK.name, topics.CLOCK.qos)
+            self._clock_msg = topics.CLOCK.msg_type()
+            self.create_subscription(topics.LOCKSTEP.msg_type, topics.LOCKSTEP.name,
+                                     self._on_permit, topics.LOCKSTEP.qos)
         if cycle_hook is None:
             # With a hook the commands come from it (and we would only hear our own).
             self.create_subscription(
                 topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name, self._on_command,
                 qos.COMMAND_INTAKE)
-        self.create_subscription(
-            topics.DRIVE_REQUEST.msg_type, topics.DRIVE_REQUEST.name, self._on_request,
-            topics.DRIVE_REQUEST.qos)
         self.stats = LoopStats(config.period_ns)
         self._diag_cycles = 0
         self._diag_overruns = 0
+        # On simulation time in lockstep (use_sim_time): a second of the simulated run.
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
 
+        if config.lockstep:
+            self.loop = LockstepLoop(
+                self.cycle.step, config.period_ns, self.gate, self._publish_clock,
+                self._on_lockstep_lost, self.stats, config.lockstep_real_time_factor,
+                name="evrr_driver_lockstep", on_error=self._on_loop_error,
+                on_waiting=self._log_paused)
+            self.loop.start()
+            logger.info(
+                f"lockstep clock: {1e9 / config.period_ns:g} Hz of simulation time, backend "
+                f"{config.backend}, participants {list(config.lockstep_participants)}, "
+                f"command source {config.lockstep_command_source or 'none'}, real-time factor "
+                f"{config.lockstep_real_time_factor or 'unlimited'}, timeout "
+                f"{config.lockstep_timeout_ns / 1e6:g} ms; clock paused until every "
+                f"participant has sent a permit; drive disabled until an 'enable' request")
+            return
         self.loop = PeriodicLoop(self.cycle.step, config.rt, self.stats,
                                  name="evrr_driver_loop", on_error=self._on_loop_error)
         report = self.loop.start()
@@ -718,6 +810,40 @@ class DriverNode(EvrrNode):
             f"{str(report.memory_locked).lower()}, watchdog {config.watchdog_ns / 1e6:g} ms, "
             f"iq_limit {config.iq_limit_a:g} A; drive disabled until an 'enable' request"
         )
+
+    # -- lockstep ---------------------------------------------------------------------------
+    def _publish_clock(self, t_ns: int) -> None:
+        stamp = self._clock_msg.clock
+        stamp.sec, stamp.nanosec = divmod(t_ns, 1_000_000_000)
+        self._pub_clock.publish(self._clock_msg)
+
+    def _publish_status_acked(self, msg: Any) -> None:
+        """Lockstep: the status reaches every reader before the state that follows it."""
+        self._pub_status.publish(msg)
+        limit = Duration(nanoseconds=self.config.lockstep_timeout_ns)
+        if not self._pub_status.wait_for_all_acked(limit):
+            self.get_logger().warning("lockstep: drive status not acknowledged by every "
+                                      "reader within lockstep.timeout_ms")
+
+    def _on_permit(self, msg: Any) -> None:
+        try:
+            permit = LockstepPermit.from_msg(msg)
+        except ContractError as exc:
+            self.get_logger().warning(f"malformed lockstep permit ignored: {exc}")
+            return
+        if not self.gate.permit(permit.participant, permit.until_ns) \
+                and self.gate.unknown_permits == 1:
+            self.get_logger().warning(
+                f"lockstep permit from '{permit.participant}', not one of "
+                f"lockstep.participants {self.gate.participants}: ignored")
+
+    def _on_lockstep_lost(self, lost: LostParticipant) -> None:
+        """Loop thread: a participant stopped answering; the drive goes to a safe stop."""
+        self.cycle.lockstep_fault(lost.reason)
+
+    def _log_paused(self, missing: list[str]) -> None:
+        self.get_logger().info(f"lockstep clock paused at t = 0: waiting for a permit on "
+                               f"{topics.LOCKSTEP.name} from {missing}")
 
     def _log(self, level: str, text: str) -> None:
         # rclpy keys its loggers on the call site and refuses one site with two severities.
@@ -739,6 +865,8 @@ class DriverNode(EvrrNode):
                                       throttle_duration_sec=1.0)
             return
         self.cycle.submit_command(cmd.answers_stamp_ns, cmd.iq_command)
+        if self.gate is not None:
+            self.gate.answered(cmd.answers_stamp_ns)
 
     def _on_request(self, msg: Any) -> None:
         try:
@@ -750,12 +878,21 @@ class DriverNode(EvrrNode):
 
     def _publish_diagnostics(self) -> None:
         cycles = self.stats.cycles
+        stamp_ns = (self.cycle.last_stamp_ns if self.config.lockstep
+                    else self.cycle.epoch_offset_ns + time.monotonic_ns())
         msg = diagnostics_array(
-            self.cycle.epoch_offset_ns + time.monotonic_ns(), self.stats,
+            stamp_ns, self.stats,
             cycles - self._diag_cycles, self.cycle, self.get_fully_qualified_name(),
             self._diag_overruns,
         )
         msg.status[0].values.append(_kv("commands_malformed", self._malformed))
+        msg.status[0].values.append(_kv("clock", self.config.clock))
+        if self.gate is not None:
+            msg.status[0].values += [
+                _kv("sim_time_s", self.cycle.last_stamp_ns / 1e9),
+                _kv("lockstep_waiting_for", ",".join(self.gate.missing())),
+                _kv("lockstep_lost", ",".join(p.participant for p in self.gate.lost)),
+            ]
         self._diag_cycles = cycles
         self._diag_overruns = self.stats.overruns
         self._pub_diag.publish(msg)

@@ -1,6 +1,11 @@
 """evrr_jump: the main job. Starts the pipeline (driver on the sim backend, jump controller,
 monitor recording a bag), positions the knee, fires one jump, waits for landing, prints the
 jump report next to the paper's measured figures, writes the analysis plot, exits 0.
+
+--clock lockstep: the pipeline on the driver's simulation clock, and this operator a lockstep
+participant that positions and starts at fixed simulation times (--position-at, --start-at)
+and ends the run at --end-at (evrr_drivers.lockstep_schedule): the same report and the same
+recorded payloads on any machine, idle or loaded.
 """
 
 from __future__ import annotations
@@ -15,7 +20,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import rclpy
+from evrr_msgs_py.lockstep import PermitPublisher
 from evrr_msgs_py.ros_env import RosEnvironmentError, apply_network_defaults
+from evrr_msgs_py.stamps import ns_from_time
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -28,8 +35,16 @@ from evrr_msgs_py import (
     topics,
 )
 
-from .bringup import OVERRIDE_NODES, PIPELINE_FORMS, config_dir, jump_pipeline, parse_overrides
+from .bringup import (
+    CLOCKS,
+    OVERRIDE_NODES,
+    PIPELINE_FORMS,
+    config_dir,
+    jump_pipeline,
+    parse_overrides,
+)
 from .launcher import Launcher, RunningNode, failure_exit_code
+from .lockstep_schedule import LockstepSchedule, ScheduleError, run_schedule
 
 # evrr_model.md §7: what the paper measured on the 1-DOF platform.
 PAPER_MEASURED = {
@@ -40,14 +55,19 @@ PAPER_MEASURED = {
     "max_motor_speed_rpm": ("max motor speed", 3000.0, "rpm"),
 }
 TERMINAL = (JumpPhase.DONE, JumpPhase.FAULT)
+OPERATOR_NAME = "evrr_jump_operator"
+PERIOD_NS = 1_000_000  # config/driver.yaml control_rate_hz (the schedule's time grid)
 
 
 class Operator(Node):
-    """Sends the jump commands and watches the phase and report topics."""
+    """Sends the jump commands and watches the phase and report topics; with the lockstep
+    clock it is a participant (evrr_drivers.lockstep_schedule.ScheduleOps)."""
 
-    def __init__(self, state_subscribers: int) -> None:
-        super().__init__("evrr_jump_operator")
+    def __init__(self, state_subscribers: int, lockstep: bool = False) -> None:
+        super().__init__(OPERATOR_NAME)
         self.state_subscribers = state_subscribers
+        self.permits = PermitPublisher(self, OPERATOR_NAME) if lockstep else None
+        self._answered_ns = -1
         self.phases: list[PhaseTransition] = []
         self.report: JumpReport | None = None
         self.motor_states = 0
@@ -79,11 +99,23 @@ class Operator(Node):
             with self.changed:
                 self.changed.notify_all()
 
-    def _on_command(self, _msg) -> None:
+    def _on_command(self, msg) -> None:
         self.commands += 1
-        if self.commands == 1:
+        stamp = ns_from_time(msg.header.stamp)
+        if self.commands == 1 or (self.permits is not None and stamp > self._answered_ns):
             with self.changed:
+                self._answered_ns = max(self._answered_ns, stamp)
                 self.changed.notify_all()
+
+    # -- ScheduleOps (lockstep) -----------------------------------------------------------
+    def permit(self, until_ns: int) -> None:
+        self.permits.permit(until_ns)
+
+    def answered_ns(self) -> int:
+        return self._answered_ns
+
+    def current_phase(self) -> JumpPhase | None:
+        return self.phase
 
     def pipeline_up(self) -> bool:
         """Driver streaming, controller latched its phase and answering states, monitor
@@ -119,6 +151,7 @@ class Operator(Node):
         self.cmd_pub.publish(JumpCommand(kind).to_msg())
 
     def wait_for(self, predicate, timeout_s: float) -> bool:
+        """Block until predicate() holds (checked on every change, and every 0.1 s)."""
         deadline = time.monotonic() + timeout_s
         with self.changed:
             while not predicate():
@@ -132,7 +165,9 @@ class Operator(Node):
 def format_report(report: JumpReport, backend: str = "sim") -> str:
     # The sim backend simulates the platform; the canopen backend may drive the real one.
     run = "simulated" if backend == "sim" else "this run"
-    lines = ["", f"Jump report (1-DOF platform, {backend} backend)",
+    clock = {"lockstep": ", lockstep clock (simulation time)",
+             "realtime": ", real-time clock"}.get(report.clock, "")
+    lines = ["", f"Jump report (1-DOF platform, {backend} backend{clock})",
              f"  {'':<28} {run:>12}        paper measured"]
     for key, (label, measured, unit) in PAPER_MEASURED.items():
         value = getattr(report, key)
@@ -153,6 +188,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pipeline", choices=PIPELINE_FORMS, default="composed",
                         help="composed: controller stepped in the driver's 1 kHz cycle "
                         "(default); processes: driver and controller as separate processes")
+    parser.add_argument("--clock", choices=CLOCKS, default="realtime",
+                        help="realtime: the 1 kHz loop on the machine's clock (default); "
+                        "lockstep: simulation time owned by the driver, commands at fixed "
+                        "simulation times, the same run on any machine")
+    defaults = LockstepSchedule()
+    parser.add_argument("--position-at", type=float, default=defaults.position_at_s,
+                        metavar="S", help="lockstep: simulation time of 'position' "
+                        f"(default {defaults.position_at_s:g} s)")
+    parser.add_argument("--start-at", type=float, default=defaults.start_at_s, metavar="S",
+                        help=f"lockstep: simulation time of 'start' (default "
+                        f"{defaults.start_at_s:g} s)")
+    parser.add_argument("--end-at", type=float, default=defaults.end_at_s, metavar="S",
+                        help=f"lockstep: simulation time the run ends (default "
+                        f"{defaults.end_at_s:g} s)")
+    parser.add_argument("--real-time-factor", type=float, default=None, metavar="F",
+                        help="lockstep: at most F simulated seconds per second (0: as fast as "
+                        "the nodes allow, the default)")
     parser.add_argument("--out-dir", type=Path, default=None,
                         help="run directory (default runs/<UTC time>)")
     parser.add_argument("--config-dir", type=Path, default=None)
@@ -166,8 +218,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         extra = parse_overrides(args.overrides)
+        schedule = LockstepSchedule(args.position_at, args.start_at, args.end_at)
     except ValueError as exc:
         parser.error(str(exc))
+    lockstep = args.clock == "lockstep"
+    if args.real_time_factor is not None:
+        if not lockstep:
+            parser.error("--real-time-factor needs --clock lockstep")
+        if not (math.isfinite(args.real_time_factor) and args.real_time_factor >= 0.0):
+            parser.error(f"--real-time-factor {args.real_time_factor!r}: a number >= 0 "
+                         "(0: as fast as the nodes allow)")
+        extra.setdefault("driver_node", {})["lockstep.real_time_factor"] = \
+            repr(float(args.real_time_factor))
     try:
         apply_network_defaults()
     except RosEnvironmentError as exc:
@@ -182,13 +244,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: params file {cfg / name} missing", file=sys.stderr)
             return 2
 
-    launcher = Launcher(jump_pipeline(cfg, args.backend, bag_dir, extra, form=args.pipeline),
+    launcher = Launcher(jump_pipeline(cfg, args.backend, bag_dir, extra, form=args.pipeline,
+                                      clock=args.clock,
+                                      operators=[OPERATOR_NAME] if lockstep else ()),
                         log_dir=out_dir / "logs")
-    print(f"[evrr_jump] starting pipeline ({args.pipeline}, {args.backend} backend), logs in "
-          f"{out_dir / 'logs'}", flush=True)
+    print(f"[evrr_jump] starting pipeline ({args.pipeline}, {args.backend} backend, "
+          f"{args.clock} clock), logs in {out_dir / 'logs'}", flush=True)
     launcher.start()
     rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    op = Operator(state_subscribers=2 if args.pipeline == "composed" else 3)
+    op = Operator(state_subscribers=2 if args.pipeline == "composed" else 3, lockstep=lockstep)
     executor = SingleThreadedExecutor()
     executor.add_node(op)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -200,7 +264,10 @@ def main(argv: list[str] | None = None) -> int:
     code = 1
     t_end = time.monotonic() + args.timeout
     try:
-        code = run_sequence(op, launcher, interrupted, t_end)
+        if lockstep:
+            code = run_lockstep(op, launcher, interrupted, schedule)
+        else:
+            code = run_sequence(op, launcher, interrupted, t_end)
         failed = launcher.failed()
         if code and failed is not None:
             code = failure_exit_code(failed)
@@ -270,6 +337,32 @@ def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
     if report is None or not math.isfinite(report.estimated_height_m):
         return 1
     return 0
+
+
+def run_lockstep(op: Operator, launcher: Launcher, interrupted: threading.Event,
+                 schedule: LockstepSchedule) -> int:
+    """The jump on the lockstep clock (commands at fixed simulation times); then the report."""
+    def alive() -> bool:
+        return launcher.failed() is None and not interrupted.is_set()
+
+    try:
+        phase = run_schedule(op, schedule, PERIOD_NS, alive,
+                             log=lambda text: print(f"[evrr_jump] {text}", flush=True))
+    except ScheduleError as exc:
+        failed = launcher.failed()
+        if failed is not None:
+            print(f"error: node {failed.spec.name} exited ({failed.process.returncode}): "
+                  f"{failure_cause(failed)}", file=sys.stderr)
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    if not op.wait_for(lambda: op.report is not None or not alive(), 10.0):
+        print("error: no jump report from the monitor", file=sys.stderr)
+        return 1
+    if phase is JumpPhase.FAULT:
+        print(f"error: the jump ended in a fault: {op.phases[-1].reason}", file=sys.stderr)
+        return 1
+    report = op.report
+    return 0 if report is not None and math.isfinite(report.estimated_height_m) else 1
 
 
 def failure_cause(node: RunningNode) -> str:

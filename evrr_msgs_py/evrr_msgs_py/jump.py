@@ -102,7 +102,8 @@ class JumpReport:
     """/evrr/jump_report, diagnostic_msgs/DiagnosticStatus, latched; one per jump.
 
     Every numeric field is a value keyed by its name (units in the name); phase durations
-    are keyed 'phase_s.<phase>'. complete=False with 'missing' naming what was not seen.
+    are keyed 'phase_s.<phase>'. complete=False with 'missing' naming what was not seen;
+    'clock' says whether the run was on real time or the lockstep simulation clock.
     """
 
     peak_joint_torque_nm: float = math.nan
@@ -116,6 +117,7 @@ class JumpReport:
     phase_durations_s: dict[str, float] = field(default_factory=dict)
     complete: bool = False
     missing: str = ""
+    clock: str = ""  # the run's clock: realtime | lockstep ('' = not said)
 
     def numeric_items(self) -> list[tuple[str, float]]:
         return [
@@ -131,6 +133,8 @@ class JumpReport:
             KeyValue(key="complete", value=str(self.complete).lower()),
             KeyValue(key="missing", value=self.missing),
         ]
+        if self.clock:
+            values.append(KeyValue(key="clock", value=self.clock))
         return DiagnosticStatus(
             level=DiagnosticStatus.OK if self.complete else DiagnosticStatus.WARN,
             name=REPORT_STATUS_NAME,
@@ -152,4 +156,6 @@ class JumpReport:
                 report.complete = kv.value == "true"
             elif kv.key == "missing":
                 report.missing = kv.value
+            elif kv.key == "clock":
+                report.clock = kv.value
         return report

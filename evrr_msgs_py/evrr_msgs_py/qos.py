@@ -21,14 +21,20 @@ def _keep_last(depth: int, reliability: ReliabilityPolicy = ReliabilityPolicy.RE
 # keep-last writer overwrites samples a slow reader has not acknowledged, so the writer keeps
 # 10 s of history (measured on 2 cores: with 100, 2 and once 495 of ~2600 samples lost by the
 # recorder at load 6-8; with 1000, 1 of 2869 in CI, the monitor then ~1 s behind the stream).
-STATE_STREAM = _keep_last(10000)
+# Transient-local: a late-joining reader that asks for it (the lockstep participants, whose
+# clock may start before their endpoints have matched) gets the stream from its first sample;
+# volatile readers (the realtime controller) are served as before.
+STATE_STREAM = _keep_last(10000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Commands answering a state: the newest wins, but every one is recorded, so reliable with the
 # same 10 s of history for a recorder that falls behind.
-COMMAND_STREAM = _keep_last(10000)
+COMMAND_STREAM = _keep_last(10000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # The controller's intake of the state stream: every state in order (take-off is detected on
 # the sample), but a controller more than 100 ms behind drops the oldest instead of answering
 # ever older states the driver would discard anyway.
 STATE_INTAKE = _keep_last(100)
+# The same in lockstep: the clock may start before the controller's reader has matched, so it
+# takes the stream from its first sample (the driver waits for every answer anyway).
+STATE_INTAKE_LOCKSTEP = _keep_last(100, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # The driver's own intake of the command stream: only the newest command counts, so a lagging
 # executor must not hand over stale commands oldest-first (measured, separate processes on a
 # loaded 2-core host: p99 command age 105 ms at depth 100, 5-16 ms at depth 1). Reliable like
@@ -39,6 +45,18 @@ SENSOR_DATA = _keep_last(10, ReliabilityPolicy.BEST_EFFORT)
 # Latched state: a late subscriber gets the newest value(s).
 LATCHED = _keep_last(10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LATCHED_SINGLE = _keep_last(1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Lockstep permits (evrr_msgs_py.lockstep): the newest bound of each participant counts; a
+# driver that matches late still gets them.
+LOCKSTEP = _keep_last(100, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# /clock as rclpy's TimeSource subscribes to it: only the newest time matters.
+CLOCK = _keep_last(1, ReliabilityPolicy.BEST_EFFORT)
 # Operator requests (enable, start a jump): none may be lost.
 REQUEST = _keep_last(10)
+# Writers whose every sample is waited for (Publisher.wait_for_all_acked) before the next
+# one, in lockstep: with one sample of history Fast DDS piggybacks a heartbeat on each write
+# (its history is full), so readers acknowledge within a round trip instead of at the next
+# periodic heartbeat (3 s). Compatible with the contract profiles above (depth is not part of
+# QoS matching).
+ACKED_REQUEST = _keep_last(1)
+ACKED_LATCHED = LATCHED_SINGLE
 DIAGNOSTICS = REQUEST

@@ -68,6 +68,11 @@ class EvrrNode(Node):
         self.exit_requested = threading.Event()
         self.exit_code = EXIT_OK
 
+    @property
+    def uses_sim_time(self) -> bool:
+        """use_sim_time is set: the node's clock is the driver's lockstep /clock."""
+        return bool(self.get_parameter("use_sim_time").value)
+
     def request_exit(self, code: int = EXIT_OK) -> None:
         self.exit_code = code
         self.exit_requested.set()

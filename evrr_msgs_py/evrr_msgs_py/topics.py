@@ -11,10 +11,11 @@ from dataclasses import dataclass
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from rclpy.qos import QoSProfile
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Float64, Header, String
 
-from . import drive, jump, knee, qos, sim
+from . import drive, jump, knee, lockstep, qos, sim
 
 NAMESPACE = "/evrr"
 
@@ -79,6 +80,11 @@ SIM_TRUTH = TopicSpec(
     f"{NAMESPACE}/sim_truth", JointState, qos.STATE_STREAM, sim.SimTruth, "driver_node (sim)",
     "simulated hardware ground truth: q2, CoM height/velocity, hip height, ground force, contact",
 )
+LOCKSTEP = TopicSpec(
+    f"{NAMESPACE}/lockstep", Header, qos.LOCKSTEP, lockstep.LockstepPermit,
+    "lockstep participants",
+    "clock: lockstep only: frame_id = participant, stamp = simulation time the clock may reach",
+)
 DIAGNOSTICS = TopicSpec(
     "/diagnostics", DiagnosticArray, qos.DIAGNOSTICS, None, "all nodes",
     "loop timing, drive status, watchdog, once a second (diagnostic_msgs/DiagnosticArray)",
@@ -86,7 +92,13 @@ DIAGNOSTICS = TopicSpec(
 
 ALL_TOPICS: tuple[TopicSpec, ...] = (
     MOTOR_STATE, CURRENT_COMMAND, DRIVE_STATUS, DRIVE_REQUEST, JUMP_COMMAND, JUMP_PHASE,
-    KNEE_STATE, JOINT_POWER, COM_VELOCITY, JUMP_REPORT, SIM_TRUTH, DIAGNOSTICS,
+    KNEE_STATE, JOINT_POWER, COM_VELOCITY, JUMP_REPORT, SIM_TRUTH, LOCKSTEP, DIAGNOSTICS,
+)
+# Simulation time (clock: lockstep): published by the driver every cycle. Not a contract topic
+# of the recording (a bag's stamps carry the same time).
+CLOCK = TopicSpec(
+    "/clock", Clock, qos.CLOCK, None, "driver_node (lockstep)",
+    "simulation time, one message per control period (rosgraph_msgs/Clock)",
 )
 BY_NAME: dict[str, TopicSpec] = {t.name: t for t in ALL_TOPICS}
 

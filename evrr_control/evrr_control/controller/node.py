@@ -3,8 +3,16 @@
 Subscribes /evrr/motor_state (answers every state at once, from the callback, with a
 /evrr/current_command stamped with the state's stamp), /evrr/drive_status and
 /evrr/jump_command; publishes every phase transition on /evrr/jump_phase (latched) and the
-power-state requests the state machine makes on /evrr/drive_request. A wall-clock timer
-faults the controller when the motor-state stream stops for stale_state_ms.
+power-state requests the state machine makes on /evrr/drive_request. A timer faults the
+controller when the motor-state stream stops for stale_state_ms (wall clock; simulation time
+with use_sim_time, the driver's lockstep clock).
+
+Composed (jump_pipeline), the controller is stepped inside the driver's cycle: it reads the
+drive status from the cycle and hands its drive requests to it directly, so a request made
+while answering state n acts at cycle n+1, as a command does. Separate, with use_sim_time
+(lockstep), it is a lockstep participant (permit: unbounded; its answers pace the clock), and
+everything it sends while answering a state reaches the driver before the answer: drive
+requests are published first and acknowledged (reliable QoS) before the command goes out.
 
     jump_controller [--executor events|single|multi] --ros-args --params-file FILE ...
 
@@ -31,6 +39,7 @@ from evrr_msgs_py.drive import (
     MotorState,
 )
 from evrr_msgs_py.jump import JumpCommand, JumpPhase, PhaseTransition
+from evrr_msgs_py.lockstep import PermitPublisher
 from evrr_msgs_py.params import declare_parameters
 from evrr_msgs_py.runtime import EXECUTORS, EvrrNode, run_node
 from evrr_msgs_py.sched import raise_threads, restore_threads
@@ -44,12 +53,17 @@ from evrr_msgs_py.topics import (
     MOTOR_STATE,
     TopicSpec,
 )
+from rclpy.duration import Duration
 
 from evrr_msgs_py import qos
 
+from ..recording.recorder import CdrTemplate, serialize_for_bag
 from .config import NODE_NAME
 from .core import StepOutput, make_cycle_hook
 from .factory import ALL_PARAM_SPECS, build_state_machine
+
+# Lockstep: how long a drive request may take to reach every reader before the answer goes out.
+REQUEST_ACK_TIMEOUT = Duration(seconds=5.0)
 
 
 class JumpControllerNode(EvrrNode):
@@ -59,6 +73,8 @@ class JumpControllerNode(EvrrNode):
     def __init__(self, name: str = NODE_NAME, composed: bool = False) -> None:
         super().__init__(name)
         self.composed = composed
+        self.lockstep = self.uses_sim_time
+        self._cycle = None  # composed: the driver's cycle (bind_cycle)
         self._raised_threads: list[int] = []  # set to SCHED_FIFO here, set back in close()
         where = f"node '{self.get_fully_qualified_name()}'"
         # All validation first: a bad configuration raises before any topic exists.
@@ -69,10 +85,16 @@ class JumpControllerNode(EvrrNode):
 
         self._cmd_pub = None if composed else self._publisher(CURRENT_COMMAND)
         self._phase_pub = self._publisher(JUMP_PHASE)
-        self._request_pub = self._publisher(DRIVE_REQUEST)
-        # One outgoing command message, refilled per state (no per-cycle message build).
-        self._cmd_msg = CurrentCommand(0, 0.0).to_msg()
-        self._last_rx = time.monotonic()
+        # Lockstep: one sample of writer history, so every request carries a heartbeat and is
+        # acknowledged within a round trip (see qos.ACKED_REQUEST).
+        self._request_pub = self.create_publisher(
+            DRIVE_REQUEST.msg_type, DRIVE_REQUEST.name,
+            qos.ACKED_REQUEST if self.lockstep else DRIVE_REQUEST.qos)
+        # Outgoing commands as exact CDR bytes from a template (no per-cycle message build, and
+        # zeroed padding: the same run gives the same bytes).
+        self._cmd_cdr = CdrTemplate(lambda st, v: CurrentCommand(st, v[0]).to_msg(), 1)
+        # Last state: monotonic receive time [s], or (lockstep) its simulation-time stamp.
+        self._last_rx = self._stale_clock()
         self._bad_states = 0
         self._effects: collections.deque[StepOutput] = collections.deque()
         self._effects_ready = None
@@ -82,9 +104,12 @@ class JumpControllerNode(EvrrNode):
             # contend for the GIL with the 1 kHz loop all the time).
             self._effects_ready = self.create_guard_condition(self._drain_effects)
         else:
+            # Before the motor state: a status and a state ready together are served in
+            # creation order, and the driver sends status n before state n.
+            self._subscribe(DRIVE_STATUS, self._on_drive_status)
             # The contract's intake profile, not the stream's: see qos.STATE_INTAKE.
-            self._subscribe(MOTOR_STATE, self._on_motor_state, qos.STATE_INTAKE)
-        self._subscribe(DRIVE_STATUS, self._on_drive_status)
+            self._subscribe(MOTOR_STATE, self._on_motor_state,
+                            qos.STATE_INTAKE_LOCKSTEP if self.lockstep else qos.STATE_INTAKE)
         self._subscribe(JUMP_COMMAND, self._on_jump_command)
         # The driver has its own (faster) command watchdog; this one catches a dead state stream.
         self.create_timer(max(0.002, cfg.stale_state_s / 2.0), self._watchdog)
@@ -92,16 +117,20 @@ class JumpControllerNode(EvrrNode):
         self._publish_transition(PhaseTransition(JumpPhase.IDLE, JumpPhase.IDLE,
                                                  "controller started",
                                                  self.get_clock().now().nanoseconds))
+        if self.lockstep and not composed:
+            # Ready: the clock may start; it then waits for our answer to every state.
+            PermitPublisher(self, self.get_name()).forever()
         # Last, so the middleware's threads exist; composed, the driver's loop set-up does it.
-        priority = int(values["executor_sched_priority"])
+        # Not in lockstep: nothing there is real time.
+        priority = 0 if self.lockstep else int(values["executor_sched_priority"])
         if priority and not composed:
             self._raised_threads, warnings = raise_threads(priority)
             for warning in warnings:
                 log.warning(warning)
         log.info(f"jump controller ready: q2_0 = {cfg.q2_0:g} rad, take-off detection at "
                  f"{cfg.q2_takeoff_detect:g} rad, iq_peak = {cfg.iq_peak:g} A, auto_start = "
-                 f"{cfg.auto_start}, threads at SCHED_FIFO {priority}: "
-                 f"{len(self._raised_threads)}")
+                 f"{cfg.auto_start}, clock {'lockstep (sim time)' if self.lockstep else 'realtime'}"
+                 f", threads at SCHED_FIFO {priority}: {len(self._raised_threads)}")
 
     def close(self) -> None:
         restore_threads(self._raised_threads)
@@ -115,6 +144,14 @@ class JumpControllerNode(EvrrNode):
                                  spec.qos if qos_profile is None else qos_profile)
 
     # -- callbacks ----------------------------------------------------------------------------
+    def _stale_clock(self, stamp_ns: int | None = None) -> float:
+        """Now [s] on the staleness clock: the monotonic clock, or simulation time (lockstep),
+        where a state's own stamp is the time it arrived."""
+        if not self.lockstep:
+            return time.monotonic()
+        ns = self.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
+        return ns / NS_PER_S
+
     def _on_motor_state(self, msg) -> None:
         try:
             state = MotorState.from_msg(msg)
@@ -124,24 +161,35 @@ class JumpControllerNode(EvrrNode):
             if self._bad_states == 1 or self._bad_states % 1000 == 0:
                 self.get_logger().error(f"malformed motor state ignored ({self._bad_states}): {exc}")
             return
-        self._last_rx = time.monotonic()
+        self._last_rx = self._stale_clock(state.stamp_ns)
         out = self.machine.step(state)
-        msg = self._cmd_msg
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(state.stamp_ns, NS_PER_S)
-        msg.effort[0] = out.iq_command
-        self._cmd_pub.publish(msg)
+        # Effects first: the driver has a drive request before the command answering it.
         self._publish_effects(out)
+        self._cmd_pub.publish(self._cmd_cdr(state.stamp_ns, (out.iq_command,)))
+
+    def bind_cycle(self, cycle) -> None:
+        """Composed: the driver's DriverCycle, before its loop starts (DriverNode(bind_cycle=))."""
+        self._cycle = cycle
 
     def cycle_hook(self):
         """The in-process hook for DriverNode(cycle_hook=...): state -> Iq command [A]."""
+        lockstep = self.lockstep
 
-        def on_output(_state, out: StepOutput) -> None:
-            self._last_rx = time.monotonic()
+        def on_output(state, out: StepOutput) -> None:
+            self._last_rx = state.stamp_ns / NS_PER_S if lockstep else time.monotonic()
+            if out.drive_request is not None and self._cycle is not None:
+                # Straight to the cycle: applied at the next one, like the command.
+                self._cycle.submit_request(out.drive_request)
+                out = StepOutput(out.iq_command, out.q2, out.omega_j, out.transition)
             if out.transition is not None or out.drive_request is not None:
                 self._effects.append(out)
                 self._effects_ready.trigger()
 
-        return make_cycle_hook(self.machine, on_output=on_output)
+        def drive_status():
+            cycle = self._cycle
+            return cycle.status if cycle is not None else None
+
+        return make_cycle_hook(self.machine, on_output=on_output, drive_status=drive_status)
 
     def _drain_effects(self) -> None:
         while self._effects:
@@ -165,28 +213,36 @@ class JumpControllerNode(EvrrNode):
             log.info(f"jump command '{command.kind.value}' accepted: {result.reason}")
         else:
             log.warning(f"rejected jump command '{command.kind.value}': {result.reason}")
-        if result.transition is not None:
-            self._publish_transition(result.transition)
+        # The request before the transition: whoever waits for the transition (an operator
+        # holding the lockstep clock) finds the request at the driver already.
         if result.drive_request is not None:
             self._request(result.drive_request)
+        if result.transition is not None:
+            self._publish_transition(result.transition)
 
     def _watchdog(self) -> None:
-        out = self.machine.check_stale(time.monotonic() - self._last_rx)
+        out = self.machine.check_stale(self._stale_clock() - self._last_rx)
         if out is not None:
             self._publish_effects(out)
 
     # -- outputs ------------------------------------------------------------------------------
     def _publish_effects(self, out: StepOutput) -> None:
-        if out.transition is not None:
-            self._publish_transition(out.transition)
         if out.drive_request is not None:
             self._request(out.drive_request)
+        if out.transition is not None:
+            self._publish_transition(out.transition)
 
     def _request(self, kind: DriveRequestKind) -> None:
+        if self._cycle is not None:  # composed: the driver's cycle takes it directly
+            self._cycle.submit_request(kind)
+            return
         self._request_pub.publish(DriveRequest(kind).to_msg())
+        if self.lockstep and not self._request_pub.wait_for_all_acked(REQUEST_ACK_TIMEOUT):
+            self.get_logger().warning(f"lockstep: drive request '{kind.value}' not acknowledged "
+                                      f"within {REQUEST_ACK_TIMEOUT.nanoseconds / 1e9:g} s")
 
     def _publish_transition(self, tr: PhaseTransition) -> None:
-        self._phase_pub.publish(tr.to_msg())
+        self._phase_pub.publish(serialize_for_bag(tr.to_msg()))
         text = f"phase {tr.previous.value} -> {tr.phase.value}: {tr.reason} (q2 = {tr.q2:.4f} rad)"
         if tr.phase is JumpPhase.FAULT:
             self.get_logger().error(text)

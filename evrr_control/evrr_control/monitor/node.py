@@ -7,6 +7,18 @@ jump was not finished. With record=true every contract topic (/evrr/* and /diagn
 raw into a rosbag2 MCAP bag (evrr_control.recording) written by its own thread, closed cleanly
 on SIGINT/SIGTERM. Parameters: MONITOR_PARAM_SPECS below plus the shared 'model.*' table
 (config/monitor.yaml and config/platform_1dof.yaml).
+
+The report is built once a motor state stamped at or after the terminal transition has been
+seen, from the samples stamped up to it: what arrives in which order on the two topics does
+not change it.
+
+With use_sim_time (the driver's lockstep clock) the monitor is a lockstep participant: its
+permit on /evrr/lockstep is the newest motor state it has recorded plus lockstep_lead_ms, and
+it holds that permit while the bag writer's queue is over half full. So the driver can never
+be more than the lead ahead of the recording: with 10 s of history in every writer and reader
+of the stream (qos.STATE_STREAM, subscription_depth), no sample can be overwritten before it
+is recorded, whatever the machine's load. The bag's log times are then simulation time and
+its metadata says which clock the run used (evrr.clock).
 """
 
 from __future__ import annotations
@@ -24,6 +36,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from evrr_msgs_py.drive import ContractError, CurrentCommand, MotorState
 from evrr_msgs_py.jump import JumpReport, PhaseTransition
 from evrr_msgs_py.knee import ComVelocity, JointPower, KneeState
+from evrr_msgs_py.lockstep import PermitPublisher
 from evrr_msgs_py.params import ParameterConfigError, ParamSpec, declare_parameters
 from evrr_msgs_py.params_file import load_params_file, params_files_in
 from evrr_msgs_py.runtime import (
@@ -34,6 +47,7 @@ from evrr_msgs_py.runtime import (
     run_node,
 )
 from evrr_msgs_py.stamps import time_from_ns
+from rclpy.clock import Clock, ClockType
 from rclpy.serialization import deserialize_message
 
 from evrr_msgs_py import topics
@@ -80,7 +94,13 @@ MONITOR_PARAM_SPECS: list[ParamSpec] = [
               unit="s", min=0.1, max=60.0),
     ParamSpec("executor", "events", "rclpy executor (events: least CPU per message)",
               choices=EXECUTORS),
+    ParamSpec("lockstep_lead_ms", 500.0, "lockstep (use_sim_time): how far simulation time may "
+              "run ahead of the newest recorded motor state; at most a quarter of "
+              "subscription_depth cycles at 2 kHz", unit="ms", min=10.0, max=10_000.0),
 ]
+PERMIT_EVERY = 50  # motor states between two lockstep permits
+PERMIT_RECHECK_S = 0.05  # wall clock: a permit held back by the bag writer is retried this often
+MAX_RATE_HZ = 2000  # the driver's control_rate_hz maximum
 PARAM_SPECS: list[ParamSpec] = MONITOR_PARAM_SPECS + MODEL_PARAM_SPECS
 _SPECS = {s.name: s for s in PARAM_SPECS}
 
@@ -95,11 +115,25 @@ class MonitorNode(EvrrNode):
         super().__init__(NODE_NAME)
         values = declare_parameters(self, PARAM_SPECS)
         self.values = values
+        self.lockstep = self.uses_sim_time
+        self.clock_name = "lockstep" if self.lockstep else "realtime"
+        lead_ms = float(values["lockstep_lead_ms"])
+        if lead_ms * 1e-3 * MAX_RATE_HZ > int(values["subscription_depth"]) / 4:
+            raise ConfigurationError(
+                f"node '{NODE_NAME}': parameter 'lockstep_lead_ms' = {lead_ms:g} is more than a "
+                f"quarter of subscription_depth = {values['subscription_depth']} cycles at "
+                f"{MAX_RATE_HZ} Hz: the stream could overwrite unrecorded samples")
+        self._lead_ns = round(lead_ms * 1e6)
+        # Bag log times: simulation time in lockstep (as rosbag2 with use_sim_time).
+        self._now_ns = (lambda: self.get_clock().now().nanoseconds) if self.lockstep \
+            else time.time_ns
         platform = build_platform(values)
         self.model = KneeMonitorModel(platform.transmission, platform.leg, platform.kt,
                                       platform.plant_params.g, float(values["min_ratio"]))
         self.builder = JumpReportBuilder(self.model, int(values["report_max_samples"]))
         self._report_sent = False
+        self._report_due_ns: int | None = None  # terminal transition waiting for its samples
+        self._last_state_ns = -1
         self.last_report: JumpReport | None = None
         self.bad_samples = 0
         self.commands = 0
@@ -137,17 +171,26 @@ class MonitorNode(EvrrNode):
                                      _RawInput(self, spec, handlers[spec.name]),
                                      recording_qos(spec.qos, depth), raw=True)
         self.create_timer(float(values["diagnostics_period"]), self._publish_diagnostics)
+        self._permits: PermitPublisher | None = None
+        if self.lockstep:
+            self._permits = PermitPublisher(self, self.get_name())
+            self._states_since_permit = 0
+            self._update_permit()  # ready: the clock may start
+            self.create_timer(PERMIT_RECHECK_S, self._update_permit,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"monitoring {topics.MOTOR_STATE.name}; K_T={platform.kt:.5g} N m/A, "
             f"M={self.model.total_mass:.4g} kg; "
             + (f"recording to {self.recorder.bag_dir.resolve()}" if self.recorder
-               else "not recording (record=false)"))
+               else "not recording (record=false)")
+            + (f"; lockstep participant, lead {lead_ms:g} ms" if self.lockstep else ""))
 
     # -- set-up ---------------------------------------------------------------------------
     def _start_recorder(self, values: dict[str, Any]) -> BagRecorder:
         bag_dir = Path(str(values["bag_dir"])) if values["bag_dir"] else default_bag_dir()
         custom = {
             "evrr.recorded_by": "evrr_control monitor",
+            "evrr.clock": self.clock_name,
             "evrr.model_parameters": json.dumps(
                 {k: v for k, v in values.items() if k.startswith(PREFIX + ".")}, sort_keys=True),
         }
@@ -162,7 +205,17 @@ class MonitorNode(EvrrNode):
         own = {t.name for t in OWN_OUTPUTS + INPUTS}
         others = [t for t in topics.ALL_TOPICS if t.name not in own]
         return BagRecorder(self, writer, others, depth_floor=int(values["subscription_depth"]),
-                           message_info=values["executor"] != "events")
+                           message_info=values["executor"] != "events" and not self.lockstep,
+                           now_ns=self._now_ns)
+
+    # -- lockstep -----------------------------------------------------------------------------
+    def _update_permit(self) -> None:
+        """The clock may run lockstep_lead_ms past the newest recorded state, unless the bag
+        writer is over half full (then the permit stands until it has caught up)."""
+        rec = self.recorder
+        if rec is not None and rec.writer.queued > rec.writer.queue_size // 2:
+            return
+        self._permits.permit(max(self._last_state_ns, 0) + self._lead_ns)
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_motor_state(self, msg) -> None:
@@ -181,6 +234,14 @@ class MonitorNode(EvrrNode):
                                    state.iq_actual)
         self._publish_sample(sample)
         self.builder.add_sample(sample)
+        self._last_state_ns = max(self._last_state_ns, state.stamp_ns)
+        if self._report_due_ns is not None and state.stamp_ns >= self._report_due_ns:
+            self.publish_report()
+        if self._permits is not None:
+            self._states_since_permit += 1
+            if self._states_since_permit >= PERMIT_EVERY:
+                self._states_since_permit = 0
+                self._update_permit()
 
     def _publish_sample(self, s: KneeSample) -> None:
         knee = self._knee_cdr(s.stamp_ns, (s.q2, s.omega_j, s.tau_j))
@@ -191,7 +252,7 @@ class MonitorNode(EvrrNode):
         self._com_pub.publish(com)
         rec = self.recorder
         if rec is not None:
-            now = time.time_ns()
+            now = self._now_ns()
             rec.record(topics.KNEE_STATE, knee, now)
             rec.record(topics.JOINT_POWER, power, now)
             rec.record(topics.COM_VELOCITY, com, now)
@@ -215,6 +276,7 @@ class MonitorNode(EvrrNode):
             return
         if new_jump:
             self._report_sent = False
+            self._report_due_ns = None
         self.get_logger().info(
             f"phase {transition.previous.value} -> {transition.phase.value} "
             f"({transition.reason}) at q2={transition.q2:.4f} rad")
@@ -224,16 +286,21 @@ class MonitorNode(EvrrNode):
                                        "no report")
                 self._report_sent = True
                 return
-            self.publish_report()
+            if self._last_state_ns >= transition.stamp_ns:
+                self.publish_report()
+            else:  # its last samples are still on the way
+                self._report_due_ns = transition.stamp_ns
 
     # -- outputs ------------------------------------------------------------------------------
     def publish_report(self) -> JumpReport:
         report = self.builder.build()
-        msg = report.to_msg()
-        self._report_pub.publish(msg)
+        report.clock = self.clock_name
+        data = serialize_for_bag(report.to_msg())  # exact bytes, zeroed padding
+        self._report_pub.publish(data)
         if self.recorder is not None:
-            self.recorder.record(topics.JUMP_REPORT, serialize_for_bag(msg))
+            self.recorder.record(topics.JUMP_REPORT, data)
         self._report_sent = True
+        self._report_due_ns = None
         self.last_report = report
         text = ", ".join(f"{k}={v:.4g}" for k, v in report.numeric_items())
         level = self.get_logger().info if report.complete else self.get_logger().warning
@@ -267,7 +334,7 @@ class MonitorNode(EvrrNode):
         status = DiagnosticStatus(level=level, name=DIAG_NAME, message=message,
                                   hardware_id=NODE_NAME, values=values)
         array = DiagnosticArray(status=[status])
-        array.header.stamp = time_from_ns(time.time_ns())
+        array.header.stamp = time_from_ns(self._now_ns())
         self._diag_pub.publish(array)
 
     def _warn(self, text: str) -> None:

@@ -107,7 +107,8 @@ def exact_cdr(data: bytes, type_name: str) -> bytes:
     to 8 bytes of uninitialised tail, uninitialised padding bytes), which the rosbags reader
     rejects ('CDR message size mismatch'). Re-encoded with rosbags (zeroed padding) and padded
     with zeros to a multiple of 4 bytes, as Fast DDS delivers it. Bytes received from the wire
-    are exact already and are recorded as they are.
+    are recorded as they are: their padding is whatever the publisher's middleware buffer held
+    (not zeroed), which is why the stack's own nodes publish bytes made here or by CdrTemplate.
     """
     store = _typestore()
     out = bytes(store.serialize_cdr(store.deserialize_cdr(_trimmed(data, type_name),
@@ -324,6 +325,7 @@ class McapBagWriter:
         self.mcap_path = self.bag_dir / f"{self.bag_dir.name}_0.mcap"
         self.chunk_size = chunk_size
         self.flush_period_s = flush_period_s
+        self.queue_size = queue_size
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._topics: dict[str, BagTopic] = {}

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import struct
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 from evrr_msgs_py.topics import ALL_TOPICS, TopicSpec
@@ -123,14 +123,17 @@ class BagRecorder:
 
     message_info=True takes log/publish times from the middleware's receive/source
     timestamps (needs an executor that supports it: single or multi); otherwise the log time
-    is the callback's system time and publish time equals it.
+    is now_ns() at the callback (the system time; simulation time for a lockstep run) and
+    publish time equals it.
     """
 
     def __init__(self, node: Node, writer: McapBagWriter,
                  topics: Iterable[TopicSpec] = ALL_TOPICS,
-                 depth_floor: int = DEFAULT_DEPTH_FLOOR, message_info: bool = False) -> None:
+                 depth_floor: int = DEFAULT_DEPTH_FLOOR, message_info: bool = False,
+                 now_ns: Callable[[], int] = time.time_ns) -> None:
         self.node = node
         self.writer = writer
+        self._now_ns = now_ns
         if not writer.is_open:
             writer.open()
         self._topics: dict[str, _RawTopic] = {}
@@ -166,7 +169,7 @@ class BagRecorder:
         if self._closed is not None:
             return
         spec = handler.spec
-        now = time.time_ns()
+        now = self._now_ns()
         recv = int(info.get("received_timestamp", 0)) if info else 0
         sent = int(info.get("source_timestamp", 0)) if info else 0
         log_ns = recv or now
@@ -194,7 +197,7 @@ class BagRecorder:
             handler = self._topics.get(spec.name)
             if handler is not None:
                 handler.announced = True
-        return self.writer.write(spec.name, data, log_time_ns or time.time_ns())
+        return self.writer.write(spec.name, data, log_time_ns or self._now_ns())
 
     def close(self) -> BagSummary:
         if self._closed is None:

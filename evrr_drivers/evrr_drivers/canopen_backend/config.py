@@ -16,6 +16,7 @@ PREFIX = "canopen."
 PERIOD_KEY = "control_period"  # s; the same key as the sim backend's (SimElmoConfig)
 # A; the master's current limit (driver_node iq_limit_a), written to the drive as 0x6073
 MAX_CURRENT_KEY = "max_current_a"
+LOCKSTEP_REPLY_KEY = "lockstep_reply_timeout_s"
 
 # udp_multicast is left out on purpose: it puts CAN frames on the LAN as IP multicast.
 ALLOWED_INTERFACES = tuple(sorted(set(can.interfaces.VALID_INTERFACES) - {"udp_multicast"}))
@@ -64,6 +65,9 @@ class CanopenConfig:
     emulate: bool = False
     period_s: float = 0.001
     max_current_a: float = 0.0  # 0: leave the drive's 0x6073 as it is
+    # > 0: wait this long for a SYNC's TPDOs instead of reply_fraction of the period (the
+    # driver's lockstep clock, emulated slave only)
+    lockstep_reply_timeout_s: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -85,6 +89,8 @@ class CanopenConfig:
 
     @property
     def reply_timeout_s(self) -> float:
+        if self.lockstep_reply_timeout_s > 0.0:
+            return self.lockstep_reply_timeout_s
         return self.reply_fraction * self.period_s
 
     @classmethod
@@ -101,7 +107,8 @@ class CanopenConfig:
         for key, value in config.items():
             if key == "canopen" and isinstance(value, Mapping):  # a nested section
                 items.update({PREFIX + str(k): v for k, v in value.items()})
-            elif key.startswith(PREFIX) or key in (PERIOD_KEY, MAX_CURRENT_KEY):
+            elif key.startswith(PREFIX) or key in (PERIOD_KEY, MAX_CURRENT_KEY,
+                                                   LOCKSTEP_REPLY_KEY):
                 items[key] = value
             elif key in allowed_rest:
                 rest[key] = value
@@ -118,6 +125,8 @@ class CanopenConfig:
                 rest[name] = value  # the emulated drive runs at the same period
             elif name == MAX_CURRENT_KEY:
                 values["max_current_a"] = value
+            elif name == LOCKSTEP_REPLY_KEY:
+                values["lockstep_reply_timeout_s"] = float(value)
             elif name not in _BY_NAME:
                 raise DriveConfigError(name, value, "a declared parameter: " + ", ".join(_BY_NAME))
             else:
