@@ -428,6 +428,7 @@ class DriverCycle:
         self.cycles = 0
         self.last_stamp_ns = 0
         self._pending_drive_stop = ""
+        self._lost_participant = ""  # set by lockstep_fault, acted on by the next step
         self._status_key: tuple | None = None
         self._last_clamp_warn_ns = -CLAMP_WARN_PERIOD_NS
         self._clamped_since_warn = 0
@@ -481,6 +482,9 @@ class DriverCycle:
         sel = self.selector
         outcome = sel.take()
         stats = self.command_stats
+        if self._lost_participant:
+            reason, self._lost_participant = self._lost_participant, ""
+            self._safe_stop(reason, stop_now=False)
         if self.safe_stop_active:
             if outcome is not Outcome.NONE:
                 stats.ignored_safe_stop += 1
@@ -508,9 +512,9 @@ class DriverCycle:
         return sel.iq_in_force
 
     def lockstep_fault(self, reason: str) -> None:
-        """A lockstep participant was lost (loop thread): the same safe stop as the
-        watchdog's, zero current from this cycle on, quick stop the next."""
-        self._safe_stop(reason, stop_now=False)
+        """A lockstep participant was lost (loop thread, before the next step): the same safe
+        stop as the watchdog's, zero current from that step on, quick stop the one after."""
+        self._lost_participant = reason
 
     def _note_clamp(self, now_ns: int) -> None:
         self._clamped_since_warn += 1

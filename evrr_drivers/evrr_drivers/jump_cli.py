@@ -20,7 +20,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import rclpy
-from evrr_msgs_py.lockstep import PermitPublisher
+from evrr_msgs_py.lockstep import LockstepPermit, PermitPublisher
 from evrr_msgs_py.ros_env import RosEnvironmentError, apply_network_defaults
 from evrr_msgs_py.stamps import ns_from_time
 from rclpy.executors import SingleThreadedExecutor
@@ -44,7 +44,7 @@ from .bringup import (
     parse_overrides,
 )
 from .launcher import Launcher, RunningNode, failure_exit_code
-from .lockstep_schedule import LockstepSchedule, ScheduleError, run_schedule
+from .lockstep_schedule import LockstepSchedule, RecorderProgress, ScheduleError, run_schedule
 
 # evrr_model.md §7: what the paper measured on the 1-DOF platform.
 PAPER_MEASURED = {
@@ -68,6 +68,10 @@ class Operator(Node):
         self.state_subscribers = state_subscribers
         self.permits = PermitPublisher(self, OPERATOR_NAME) if lockstep else None
         self._answered_ns = -1
+        self.recorder = RecorderProgress()
+        if lockstep:
+            self.create_subscription(topics.LOCKSTEP.msg_type, topics.LOCKSTEP.name,
+                                     self._on_permit, topics.LOCKSTEP.qos)
         self.phases: list[PhaseTransition] = []
         self.report: JumpReport | None = None
         self.motor_states = 0
@@ -107,7 +111,16 @@ class Operator(Node):
                 self._answered_ns = max(self._answered_ns, stamp)
                 self.changed.notify_all()
 
+    def _on_permit(self, msg) -> None:
+        permit = LockstepPermit.from_msg(msg)
+        with self.changed:
+            self.recorder.add(permit.participant, permit.until_ns)
+            self.changed.notify_all()
+
     # -- ScheduleOps (lockstep) -----------------------------------------------------------
+    def recorded_ns(self) -> int:
+        return self.recorder.recorded_ns()
+
     def permit(self, until_ns: int) -> None:
         self.permits.permit(until_ns)
 

@@ -6,7 +6,8 @@ stamped with it is seen), the controller has stepped exactly that state, so the 
 now takes effect there, however long the machine took to get here. The operator then waits
 for the transition the command causes (the controller sends its drive request before it, so
 the driver has that too) and moves its permit on to the next command. The run ends, clock
-held, at end_at: the whole run, idle time included, is the same on any machine.
+held, at end_at, once the recorder has recorded that far: the whole run, idle time included,
+is the same on any machine, and its bag holds every cycle of it.
 
 ROS-free: the operator's node is reached through ScheduleOps (evrr_jump's Operator, the
 tests' PipelineObserver).
@@ -34,6 +35,7 @@ class ScheduleOps(Protocol):
     def answered_ns(self) -> int: ...  # the newest state answered by a current command
     def send(self, kind: JumpCommandKind) -> None: ...
     def current_phase(self) -> JumpPhase | None: ...
+    def recorded_ns(self) -> int: ...  # the newest state the recorder has recorded (-1: none)
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool: ...
 
 
@@ -62,42 +64,89 @@ class ScheduleError(RuntimeError):
     """The scheduled run did not go as planned (the message says where)."""
 
 
+def reach(ops: ScheduleOps, stamp_ns: int, timeout_s: float, what: str,
+          alive: Callable[[], bool] = lambda: True) -> None:
+    """Hold the clock at stamp_ns and wait until the state of that time has been answered."""
+    ops.permit(stamp_ns)
+    if not ops.wait_for(lambda: ops.answered_ns() >= stamp_ns or not alive(), timeout_s):
+        raise ScheduleError(
+            f"{what}: the lockstep clock did not reach t = {stamp_ns / NS_PER_S:.3f} s within "
+            f"{timeout_s:g} s of wall clock (newest answered state t = "
+            f"{max(ops.answered_ns(), 0) / NS_PER_S:.3f} s; a paused start means the driver "
+            "still waits for a participant's permit: its log names it)")
+    if not alive():
+        raise ScheduleError(f"{what}: a node exited")
+
+
+def expect(ops: ScheduleOps, phases: Iterable[JumpPhase], what: str,
+           alive: Callable[[], bool] = lambda: True) -> JumpPhase:
+    """Wait (briefly: the clock is held) for the controller's phase to be one of `phases`."""
+    wanted = set(phases)
+    ops.wait_for(lambda: ops.current_phase() in wanted or not alive(), ANSWER_TIMEOUT_S)
+    phase = ops.current_phase()
+    if phase not in wanted:
+        raise ScheduleError(f"{what}: phase is {phase.value if phase else 'unknown'}, "
+                            f"expected {' or '.join(sorted(p.value for p in wanted))}")
+    return phase
+
+
+def start_jump(ops: ScheduleOps, schedule: LockstepSchedule, period_ns: int,
+               alive: Callable[[], bool] = lambda: True,
+               log: Callable[[str], None] = lambda _text: None) -> None:
+    """'position' at position_at, 'start' at start_at; returns in the burst, the clock held
+    at start_at."""
+    t_pos, t_start, _ = schedule.stamps(period_ns)
+    reach(ops, t_pos, START_TIMEOUT_S, "start", alive)
+    log(f"positioning at t = {t_pos / NS_PER_S:.3f} s (simulation time)")
+    ops.send(JumpCommandKind.POSITION)
+    expect(ops, [JumpPhase.POSITIONING], "after 'position'", alive)
+    reach(ops, t_start, STEP_TIMEOUT_S, "positioning", alive)
+    expect(ops, [JumpPhase.READY], f"at the scheduled start t = {t_start / NS_PER_S:.3f} s",
+           alive)
+    log(f"jump at t = {t_start / NS_PER_S:.3f} s (simulation time)")
+    ops.send(JumpCommandKind.START)
+    expect(ops, [JumpPhase.BURST], "after 'start'", alive)
+
+
 def run_schedule(ops: ScheduleOps, schedule: LockstepSchedule, period_ns: int,
                  alive: Callable[[], bool] = lambda: True,
                  log: Callable[[str], None] = lambda _text: None) -> JumpPhase:
     """Position, start, run to the end; returns the final phase (done or fault) or raises
     ScheduleError."""
-    t_pos, t_start, t_end = schedule.stamps(period_ns)
+    start_jump(ops, schedule, period_ns, alive, log)
+    t_end = schedule.stamps(period_ns)[2]
+    reach(ops, t_end, STEP_TIMEOUT_S, "the jump", alive)
+    phase = expect(ops, [JumpPhase.DONE, JumpPhase.FAULT],
+                   f"at the scheduled end t = {t_end / NS_PER_S:.3f} s", alive)
+    wait_recorded(ops, t_end, alive)
+    return phase
 
-    def reach(stamp_ns: int, timeout_s: float, what: str) -> None:
-        ops.permit(stamp_ns)
-        if not ops.wait_for(lambda: ops.answered_ns() >= stamp_ns or not alive(), timeout_s):
-            raise ScheduleError(
-                f"{what}: the lockstep clock did not reach t = {stamp_ns / NS_PER_S:.3f} s within "
-                f"{timeout_s:g} s of wall clock (newest answered state t = "
-                f"{max(ops.answered_ns(), 0) / NS_PER_S:.3f} s; a paused start means the driver "
-                "still waits for a participant's permit: its log names it)")
-        if not alive():
-            raise ScheduleError(f"{what}: a node exited")
 
-    def expect(phases: Iterable[JumpPhase], what: str) -> JumpPhase:
-        wanted = set(phases)
-        ops.wait_for(lambda: ops.current_phase() in wanted or not alive(), ANSWER_TIMEOUT_S)
-        phase = ops.current_phase()
-        if phase not in wanted:
-            raise ScheduleError(f"{what}: phase is {phase.value if phase else 'unknown'}, "
-                                f"expected {' or '.join(sorted(p.value for p in wanted))}")
-        return phase
+def wait_recorded(ops: ScheduleOps, stamp_ns: int,
+                  alive: Callable[[], bool] = lambda: True) -> None:
+    """Wait until the recorder has recorded the state at stamp_ns (the clock held there), so
+    stopping the pipeline now loses nothing of the run."""
+    if not ops.wait_for(lambda: ops.recorded_ns() >= stamp_ns or not alive(), STEP_TIMEOUT_S):
+        raise ScheduleError(f"the recorder did not record up to t = {stamp_ns / NS_PER_S:.3f} s "
+                            f"(newest recorded: {ops.recorded_ns() / NS_PER_S:.3f} s)")
 
-    reach(t_pos, START_TIMEOUT_S, "start")
-    log(f"positioning at t = {t_pos / NS_PER_S:.3f} s (simulation time)")
-    ops.send(JumpCommandKind.POSITION)
-    expect([JumpPhase.POSITIONING], "after 'position'")
-    reach(t_start, STEP_TIMEOUT_S, "positioning")
-    expect([JumpPhase.READY], f"at the scheduled start t = {t_start / NS_PER_S:.3f} s")
-    log(f"jump at t = {t_start / NS_PER_S:.3f} s (simulation time)")
-    ops.send(JumpCommandKind.START)
-    expect([JumpPhase.BURST], "after 'start'")
-    reach(t_end, STEP_TIMEOUT_S, "the jump")
-    return expect([JumpPhase.DONE, JumpPhase.FAULT],
-                  f"at the scheduled end t = {t_end / NS_PER_S:.3f} s")
+
+class RecorderProgress:
+    """The recorder's progress read off its lockstep permits: its permit is the newest state
+    it has recorded plus its lead, and its first permit (nothing recorded yet) is the lead
+    itself (evrr_control.monitor)."""
+
+    def __init__(self, recorder: str = "monitor") -> None:
+        self.recorder = recorder
+        self._first: int | None = None
+        self._newest = -1
+
+    def add(self, participant: str, until_ns: int) -> None:
+        if participant != self.recorder:
+            return
+        if self._first is None:
+            self._first = until_ns
+        self._newest = max(self._newest, until_ns)
+
+    def recorded_ns(self) -> int:
+        return -1 if self._first is None else self._newest - self._first

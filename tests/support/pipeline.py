@@ -2,11 +2,12 @@
 
 - start_pipeline(): the nodes of evrr_drivers.bringup.jump_pipeline() (the description
   evrr_launch and jump.launch.py use) as NodeProcess children with the same executables and
-  ros-args; stop_pipeline() stops them in the launcher's order, escalating to SIGKILL.
+  ros-args, on the real-time or the lockstep clock (the test's operator then a lockstep
+  participant); stop_pipeline() stops them in the launcher's order, escalating to SIGKILL.
 - PipelineObserver: the test's operator on an in-process RosSession: TopicProbes (deep QoS
   history, so a busy test process loses nothing) on every topic the assertions need, the jump
-  command publisher, a readiness check on what has actually crossed the topics (graph
-  discovery alone precedes endpoint matching on a loaded machine), phase waits.
+  command publisher, phase waits, and the lockstep operator's side
+  (evrr_drivers.lockstep_schedule.ScheduleOps: permits, the newest answered state).
 - read_recorded_bag(): the bag read with the independent rosbags reader into arrays.
 - PlatformModel: the knee model and the configured angles/currents from config/ (read with
   plain YAML, not through the nodes' parameter code).
@@ -17,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import struct
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -33,6 +35,7 @@ from evrr_msgs_py import JumpCommand, JumpCommandKind, JumpPhase, PhaseTransitio
 from .ros_processes import NodeProcess, RosSession, TopicProbe
 
 PERIOD_NS = 1_000_000  # control_rate_hz = 1000 (config/driver.yaml)
+OPERATOR = "pipeline_test_operator"  # the observer's node: a lockstep participant
 JUMP_SEQUENCE = [JumpPhase.IDLE, JumpPhase.POSITIONING, JumpPhase.READY, JumpPhase.BURST,
                  JumpPhase.FLIGHT, JumpPhase.LANDING, JumpPhase.DONE]
 MONITOR_DIAG = "evrr/monitor"
@@ -46,13 +49,15 @@ class PipelineError(AssertionError):
 
 # --------------------------------------------------------------------------- processes
 def start_pipeline(out_dir: Path, domain_id: int, form: str = "composed", backend: str = "sim",
-                   extra: Mapping[str, Mapping[str, str]] | None = None
-                   ) -> dict[str, NodeProcess]:
-    """Start monitor (recording to out_dir/bag) + driver + controller; logs in out_dir/logs."""
+                   extra: Mapping[str, Mapping[str, str]] | None = None,
+                   clock: str = "lockstep") -> dict[str, NodeProcess]:
+    """Start monitor (recording to out_dir/bag) + driver + controller; logs in out_dir/logs.
+    On the lockstep clock the observer (OPERATOR) is one of the clock's participants."""
     from evrr_drivers.bringup import config_dir, jump_pipeline, resolve_executable
 
     specs = jump_pipeline(config_dir(), backend, out_dir / "bag",
-                          extra={k: dict(v) for k, v in (extra or {}).items()}, form=form)
+                          extra={k: dict(v) for k, v in (extra or {}).items()}, form=form,
+                          clock=clock, operators=[OPERATOR] if clock == "lockstep" else ())
     procs: dict[str, NodeProcess] = {}
     try:
         for spec in specs:
@@ -111,11 +116,15 @@ class RawProbe:
     def __init__(self, node, spec, qos: QoSProfile) -> None:
         self.spec = spec
         self.received: list[tuple[int, bytes]] = []
+        self.newest_stamp_ns = -1
         self.subscription = node.create_subscription(
             spec.msg_type, spec.name, self._on_data, qos, raw=True)
 
     def _on_data(self, data: bytes) -> None:
         self.received.append((time.monotonic_ns(), data))  # one append: atomic under the GIL
+        # header.stamp right after the 4-byte CDR encapsulation (JointState: Header first).
+        sec, nanosec = struct.unpack_from("<iI", data, 4)
+        self.newest_stamp_ns = max(self.newest_stamp_ns, sec * 1_000_000_000 + nanosec)
 
     def decoded(self) -> list[tuple[int, Any]]:
         """(monotonic receive time [ns], contract value) per message, in arrival order."""
@@ -131,12 +140,16 @@ class PipelineObserver:
 
     The 1 kHz topics go to RawProbes (decoded after the run); the rare ones to TopicProbes."""
 
-    PROBED = (topics.JUMP_PHASE, topics.DRIVE_STATUS, topics.JUMP_REPORT, topics.DIAGNOSTICS)
+    PROBED = (topics.JUMP_PHASE, topics.DRIVE_STATUS, topics.JUMP_REPORT, topics.DIAGNOSTICS,
+              topics.LOCKSTEP)
     FAST = (topics.MOTOR_STATE, topics.CURRENT_COMMAND)
 
     def __init__(self, session: RosSession) -> None:
+        from evrr_msgs_py.lockstep import PermitPublisher
+
         self.session = session
-        self.node = session.create_node("pipeline_test_operator")
+        self.node = session.create_node(OPERATOR)
+        self.permits = PermitPublisher(self.node, OPERATOR)
         self.probes: dict[str, TopicProbe | RawProbe] = {
             spec.name: TopicProbe(self.node, spec, qos=deep_qos(spec),
                                   decode=spec.contract is not None)
@@ -164,6 +177,36 @@ class PipelineObserver:
 
     def send(self, kind: JumpCommandKind) -> None:
         self._cmd_pub.publish(JumpCommand(kind).to_msg())
+
+    # -- ScheduleOps (the lockstep operator) --------------------------------------------------
+    def permit(self, until_ns: int) -> None:
+        self.permits.permit(until_ns)
+
+    def answered_ns(self) -> int:
+        return self.probe(topics.CURRENT_COMMAND).newest_stamp_ns
+
+    def current_phase(self) -> JumpPhase | None:
+        return self.phase
+
+    def wait_for(self, predicate, timeout_s: float) -> bool:
+        """Poll an observable condition (the probes fill from the session's thread)."""
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.002)
+        return True
+
+    def newest_state_ns(self) -> int:
+        return self.probe(topics.MOTOR_STATE).newest_stamp_ns
+
+    def recorded_ns(self) -> int:
+        from evrr_drivers.lockstep_schedule import RecorderProgress
+
+        progress = RecorderProgress()
+        for v in self.probe(topics.LOCKSTEP).values():
+            progress.add(v.participant, v.until_ns)
+        return progress.recorded_ns()
 
     def transitions(self) -> list[PhaseTransition]:
         return list(self.probe(topics.JUMP_PHASE).values())
@@ -343,6 +386,31 @@ def motor_arrays(states: Iterable[Any]) -> dict[str, np.ndarray]:
         "speed": np.array([seen[s][1] for s in stamps], dtype=float),
         "iq": np.array([seen[s][2] for s in stamps], dtype=float),
     }
+
+
+def topic_payloads(bag_dir: Path, names: Iterable[str]) -> dict[str, list[bytes]]:
+    """Each topic's recorded CDR messages, in recorded order (rosbags reader)."""
+    from rosbags.rosbag2 import Reader
+
+    out: dict[str, list[bytes]] = {n: [] for n in names}
+    with Reader(bag_dir) as reader:
+        conns = [c for c in reader.connections if c.topic in out]
+        for conn, _t, data in reader.messages(conns):
+            out[conn.topic].append(bytes(data))
+    return out
+
+
+def payload_differences(a: dict[str, list[bytes]], b: dict[str, list[bytes]]) -> list[str]:
+    """Per topic: how the two recordings differ (count, first differing message); [] = equal."""
+    problems = []
+    for topic in a:
+        x, y = a[topic], b.get(topic, [])
+        if x == y:
+            continue
+        first = next((i for i, (p, q) in enumerate(zip(x, y, strict=False)) if p != q),
+                     min(len(x), len(y)))
+        problems.append(f"{topic}: {len(x)} vs {len(y)} messages, first difference at #{first}")
+    return problems
 
 
 def max_gap_cycles(stamps: np.ndarray) -> tuple[float, int]:

@@ -14,8 +14,8 @@ not change it.
 
 With use_sim_time (the driver's lockstep clock) the monitor is a lockstep participant: its
 permit on /evrr/lockstep is the newest motor state it has recorded plus lockstep_lead_ms, and
-it holds that permit while the bag writer's queue is over half full. So the driver can never
-be more than the lead ahead of the recording: with 10 s of history in every writer and reader
+it holds that permit while the bag writer has more than PERMIT_MAX_QUEUED messages queued. So
+the driver can never be more than the lead ahead of the recording: with 10 s of history in every writer and reader
 of the stream (qos.STATE_STREAM, subscription_depth), no sample can be overwritten before it
 is recorded, whatever the machine's load. The bag's log times are then simulation time and
 its metadata says which clock the run used (evrr.clock).
@@ -99,6 +99,10 @@ MONITOR_PARAM_SPECS: list[ParamSpec] = [
               "subscription_depth cycles at 2 kHz", unit="ms", min=10.0, max=10_000.0),
 ]
 PERMIT_EVERY = 50  # motor states between two lockstep permits
+# The permit advances only while the bag writer has at most this many messages queued (~160
+# cycles of the six 1 kHz streams): a crash of the monitor then loses at most the lead, this
+# queue and the chunk being filled.
+PERMIT_MAX_QUEUED = 1000
 PERMIT_RECHECK_S = 0.05  # wall clock: a permit held back by the bag writer is retried this often
 MAX_RATE_HZ = 2000  # the driver's control_rate_hz maximum
 PARAM_SPECS: list[ParamSpec] = MONITOR_PARAM_SPECS + MODEL_PARAM_SPECS
@@ -211,9 +215,9 @@ class MonitorNode(EvrrNode):
     # -- lockstep -----------------------------------------------------------------------------
     def _update_permit(self) -> None:
         """The clock may run lockstep_lead_ms past the newest recorded state, unless the bag
-        writer is over half full (then the permit stands until it has caught up)."""
+        writer lags (then the permit stands until it has caught up)."""
         rec = self.recorder
-        if rec is not None and rec.writer.queued > rec.writer.queue_size // 2:
+        if rec is not None and rec.writer.queued > PERMIT_MAX_QUEUED:
             return
         self._permits.permit(max(self._last_state_ns, 0) + self._lead_ns)
 

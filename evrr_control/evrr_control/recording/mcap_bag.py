@@ -325,7 +325,6 @@ class McapBagWriter:
         self.mcap_path = self.bag_dir / f"{self.bag_dir.name}_0.mcap"
         self.chunk_size = chunk_size
         self.flush_period_s = flush_period_s
-        self.queue_size = queue_size
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._topics: dict[str, BagTopic] = {}
