@@ -18,6 +18,17 @@ driver_node:
     spin_us: 0                      # [0, 200] us: wake early and busy-wait to the deadline (CPU for jitter)
     executor: single                # single | events (rclpy executor for subscriptions and timers)
 
+    # Clock. realtime: the loop above on the machine's clock (what hardware needs). lockstep
+    # (simulated backends only: sim, canopen with canopen.emulate): the driver owns simulation
+    # time, publishes /clock, and advances one period when every participant lets it
+    # (evrr_msgs_py/lockstep.py); every node then runs with use_sim_time. evrr_jump/evrr_launch
+    # --clock lockstep set these (and use_sim_time) for the pipeline they start.
+    clock: realtime                 # realtime | lockstep
+    lockstep.participants: ['monitor']   # nodes whose permits on /evrr/lockstep the clock waits for; [''] = none
+    lockstep.command_source: ''     # the participant answering every state ('' = none: composed)
+    lockstep.timeout_ms: 5000.0     # [1, 3.6e6] ms of wall clock a participant may hold the clock before it is lost (fault, safe stop)
+    lockstep.real_time_factor: 0.0  # [0, 1000] simulated s per wall s at most; 0 = as fast as the participants allow
+
     # sim backend: the simulated Elmo drive on the model's plant (evrr_drivers.sim.SimElmoConfig)
     sim.q2_0: -2.27                 # [-pi, 0] rad initial knee angle (0 = straight)
     sim.q2_dot_0: 0.0               # rad/s initial knee speed

@@ -25,6 +25,8 @@ from typing import Any
 
 import pytest
 import yaml
+from diagnostic_msgs.msg import DiagnosticStatus
+from sensor_msgs.msg import JointState
 from evrr_control.platform_params import build_platform
 from evrr_drivers.drive import make_drive
 from evrr_drivers.driver_node import (
@@ -82,11 +84,24 @@ def topic_domains() -> list[int]:
 
 
 Q = 0.05  # A: tolerance on Iq actual (per-mille of 30 A = 0.03 A quantisation)
+# Topic-level logic tests run the driver on its lockstep clock, this test's node its only
+# participant and the source of its commands: every state is answered before the next one.
+LOCKSTEP_ME = "driver_test"
+START_CYCLES = 100  # the lockstep rig's first permit: the clock runs that far, then waits
+LOCKSTEP_PARAMS = {"clock": "lockstep", "use_sim_time": True,
+                   "lockstep.participants": [LOCKSTEP_ME],
+                   "lockstep.command_source": LOCKSTEP_ME}
 
 
 # =============================================================================================
 # The cycle, in-process, synthetic time (exact cycle counting)
 # =============================================================================================
+def _cdr(data: bytes, msg_type: type) -> Any:
+    from rclpy.serialization import deserialize_message
+
+    return deserialize_message(data, msg_type)
+
+
 class CycleRig:
     """A DriverCycle on a SimDrive with a near-instant current loop (Iq actual = command)."""
 
@@ -108,10 +123,13 @@ class CycleRig:
         self.logs: list[tuple[str, str]] = []
         self.cycle = DriverCycle(
             drive, self.config,
-            publish_state=lambda m: self.states.append(MotorState.from_msg(m)),
-            publish_status=lambda m: self.statuses.append(DriveStatus.from_msg(m)),
-            publish_truth=self.truths.append,
-            publish_command=lambda m: self.commands.append(CurrentCommand.from_msg(m)),
+            # The cycle publishes exact CDR bytes: decoded as a subscriber would.
+            publish_state=lambda m: self.states.append(MotorState.from_msg(_cdr(m, JointState))),
+            publish_status=lambda m: self.statuses.append(
+                DriveStatus.from_msg(_cdr(m, DiagnosticStatus))),
+            publish_truth=lambda m: self.truths.append(_cdr(m, JointState)),
+            publish_command=lambda m: self.commands.append(
+                CurrentCommand.from_msg(_cdr(m, JointState))),
             log=lambda level, text: self.logs.append((level, text)),
             cycle_hook=hook, epoch_offset_ns=0,
         )
@@ -476,17 +494,34 @@ class EventsSession:
 
 
 class TopicRig:
-    """driver_node as a process + a test node with probes, a responder and requests."""
+    """driver_node as a process + a test node with probes, a responder and requests.
 
-    def __init__(self, session: EventsSession, proc: NodeProcess) -> None:
+    lockstep=True: the driver on its lockstep clock with this test node as its one
+    participant and command source: the responder answers every state (0 A unless fn says
+    otherwise; fn returning None leaves a state unanswered), and hold(t) stops the clock at
+    the state stamped t so that what the test does next takes effect at a known cycle."""
+
+    def __init__(self, session: EventsSession, proc: NodeProcess, lockstep: bool = False) -> None:
+        from evrr_msgs_py import qos
+
         self.session = session
         self.proc = proc
-        self.node = session.create_node("driver_test")
+        self.lockstep = lockstep
+        self.node = session.create_node(LOCKSTEP_ME)
         self.states = self.responder = StateProbe(self.node)
         self.status = TopicProbe(self.node, topics.DRIVE_STATUS)
         self.diag = TopicProbe(self.node, topics.DIAGNOSTICS)
         spec = topics.DRIVE_REQUEST
-        self.req_pub = self.node.create_publisher(spec.msg_type, spec.name, spec.qos)
+        # Lockstep: requests acknowledged before the clock is let go (qos.ACKED_REQUEST).
+        self.req_pub = self.node.create_publisher(
+            spec.msg_type, spec.name, qos.ACKED_REQUEST if lockstep else spec.qos)
+        self.permits = None
+        if lockstep:
+            from evrr_msgs_py.lockstep import PermitPublisher
+
+            self.responder.fn = lambda s: 0.0
+            self.permits = PermitPublisher(self.node, LOCKSTEP_ME)
+            self.permits.permit(START_CYCLES * PERIOD)  # the clock then moves by hold()
         session.start()
 
     def wait_connected(self, timeout: float = 20.0) -> None:
@@ -497,6 +532,48 @@ class TopicRig:
 
     def request(self, kind: DriveRequestKind) -> None:
         self.req_pub.publish(DriveRequest(kind).to_msg())
+        if self.lockstep:
+            from rclpy.duration import Duration
+
+            assert self.req_pub.wait_for_all_acked(Duration(seconds=10.0)), "request not acked"
+
+    # -- lockstep ---------------------------------------------------------------------------
+    def newest_stamp(self) -> int:
+        received = self.states.received
+        return received[-1].value.stamp_ns if received else 0
+
+    def hold(self, stamp_ns: int, timeout: float = 30.0) -> None:
+        """Stop the clock at the state stamped stamp_ns (seen and answered)."""
+        self.permits.permit(stamp_ns)
+        assert wait_until(lambda: self.newest_stamp() >= stamp_ns, timeout), \
+            f"clock at {self.newest_stamp()}, not {stamp_ns}\n{self.proc.output()[-2000:]}"
+        assert self.newest_stamp() == stamp_ns, "the clock ran past its permit"
+
+    def advance(self, cycles: int = 20) -> int:
+        """Let the (held) clock run `cycles` periods; returns the stamp it is held at."""
+        stamp = self.newest_stamp() + cycles * PERIOD
+        self.hold(stamp)
+        return stamp
+
+    def wait_stamp(self, stamp_ns: int, timeout: float = 60.0) -> None:
+        assert wait_until(lambda: self.newest_stamp() >= stamp_ns, timeout), \
+            f"clock at {self.newest_stamp()}, not {stamp_ns}\n{self.proc.output()[-2000:]}"
+
+    def states_between(self, lo_ns: int, hi_ns: int) -> list[MotorState]:
+        return [x.value for x in list(self.states.received) if lo_ns <= x.value.stamp_ns <= hi_ns]
+
+    def diag_at_least(self, name: str, key: str, value: int, timeout: float = 30.0
+                      ) -> dict[str, str]:
+        """The first /diagnostics status `name` whose counter `key` reached value."""
+        def found() -> dict[str, str] | None:
+            for x in list(self.diag.received):
+                v = _diag_values(x.msg, name)
+                if v is not None and int(v.get(key, "0")) >= value:
+                    return v
+            return None
+        assert wait_until(lambda: found() is not None, timeout), \
+            f"no {name} with {key} >= {value}"
+        return found()
 
     def wait_status(self, pred: Callable[[DriveStatus], bool], timeout: float = 5.0) -> DriveStatus:
         ok = self.status.wait_for(lambda r: any(pred(x.value) for x in r), timeout)
@@ -611,7 +688,9 @@ def topic_rig(tmp_path, monkeypatch):
     started: list[tuple[NodeProcess, EventsSession]] = []
     leases = contextlib.ExitStack()
 
-    def start(**overrides: Any) -> TopicRig:
+    def start(lockstep: bool = False, **overrides: Any) -> TopicRig:
+        if lockstep:
+            overrides = {**LOCKSTEP_PARAMS, **overrides}
         override = tmp_path / f"override-{len(started)}.yaml"
         override.write_text(yaml.safe_dump({NODE_NAME: {"ros__parameters": overrides}}))
         for _attempt in range(3):
@@ -628,8 +707,9 @@ def topic_rig(tmp_path, monkeypatch):
             ).start()
             session = EventsSession(domain)
             try:
-                assert proc.wait_for_output("loop running", 30.0), proc.output()
-                rig = TopicRig(session, proc)
+                assert proc.wait_for_output("drive disabled until an 'enable' request", 30.0), \
+                    proc.output()
+                rig = TopicRig(session, proc, lockstep=lockstep)
                 rig.wait_connected()
                 # Exactly our process publishes the state: a stranger on this domain (an
                 # orphan of an interrupted run, slow to be discovered) would garble it.
@@ -691,88 +771,190 @@ def test_node_runs_its_other_threads_fifo_below_the_loop(topic_rig):
     assert logged and 0 < int(logged.group(1)) <= len(served), out
 
 
-def test_node_sim_rate_enable_sequence_and_no_current_before_enable(topic_rig):
-    rig = topic_rig(**SIM_FAST)
+def _enable_at_hold(rig: TopicRig) -> int:
+    """With the clock held, enable; returns the stamp of the OPERATION_ENABLED status (the
+    clock is held again right after it)."""
+    held = rig.advance()
+    n = len(rig.status.received)
+    rig.request(DriveRequestKind.ENABLE)
+    rig.hold(held + 10 * PERIOD)
+    enabled = [x.value for x in rig.status.received[n:]
+               if x.value.state is DriveState.OPERATION_ENABLED]
+    assert enabled, f"not enabled: {[x.value for x in rig.status.received]}"
+    return enabled[0].stamp_ns
+
+
+def test_node_lockstep_stamps_enable_sequence_and_no_current_before_enable(topic_rig):
+    rig = topic_rig(lockstep=True, **SIM_FAST)
     first = rig.wait_status(lambda s: True)
     assert first.state is DriveState.SWITCH_ON_DISABLED and not first.safe_stop
-    assert first.backend == "sim"
-    # ~1 kHz, stamped on the loop's clock.
-    t0 = time.monotonic_ns()
-    time.sleep(2.0)
-    window = rig.states_since(t0)
-    stamps = [s.stamp_ns for s in window]
-    bad = [(i, a, b) for i, (a, b) in enumerate(itertools.pairwise(stamps)) if b <= a]
-    assert not bad, (bad[:5], len(bad), len(stamps))
-    rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
-    periods = sorted(b - a for a, b in itertools.pairwise(stamps))
-    median_period_us = periods[len(periods) // 2] / 1e3
-    print(f"sim motor_state: {rate:.0f} Hz over 2 s, median period {median_period_us:.1f} us")
-    # The median is the loop's rhythm; the mean also carries the machine's stalls (skipped
-    # cycles), so it only gets a loose bound on this shared machine.
-    assert 900.0 <= median_period_us <= 1100.0
-    assert 500.0 <= rate <= 1050.0, rate
-    # Commands while disabled: no current.
+    assert first.backend == "sim" and first.stamp_ns == PERIOD
+    # Commands while disabled: no current. One state per period of simulation time.
     rig.responder.fn = lambda s: 5.0
-    time.sleep(0.3)
-    rig.responder.fn = None
-    assert all(s.iq_actual == 0.0 for s in rig.states_since(t0))
-    t_enable = time.monotonic_ns()
-    rig.enable()
-    seq = [x.value.state for x in rig.status.received]
-    i = seq.index(DriveState.OPERATION_ENABLED)
-    assert seq[i - 2:i + 1] == [DriveState.READY_TO_SWITCH_ON, DriveState.SWITCHED_ON,
-                                DriveState.OPERATION_ENABLED]
-    time.sleep(0.2)
-    assert all(s.iq_actual == 0.0 for s in rig.states_since(t_enable))  # enabled, no command
-    diag = rig.diag_after(time.monotonic_ns(), LOOP_DIAG_NAME)
-    assert 900.0 <= float(diag["period_mean_us"]) <= 2000.0
-    t_disable = time.monotonic_ns()
+    held = rig.advance(500)
+    window = rig.states_between(0, held)
+    assert [s.stamp_ns for s in window] == list(range(PERIOD, held + PERIOD, PERIOD))
+    assert all(s.iq_actual == 0.0 for s in window)
+    # The enable request, sent with the clock held at t, acts at t + 1 period; each CiA 402
+    # transition takes one cycle.
+    rig.responder.fn = lambda s: 0.0
+    n = len(rig.status.received)
+    rig.request(DriveRequestKind.ENABLE)
+    rig.hold(held + 10 * PERIOD)
+    seq = [(x.value.state, x.value.stamp_ns) for x in rig.status.received[n:]]
+    assert seq == [(DriveState.READY_TO_SWITCH_ON, held + PERIOD),
+                   (DriveState.SWITCHED_ON, held + 2 * PERIOD),
+                   (DriveState.OPERATION_ENABLED, held + 3 * PERIOD)], seq
+    # Enabled, zero commanded: no current.
+    rig.hold(held + 1300 * PERIOD)  # past a second of simulation time: /diagnostics
+    assert all(s.iq_actual == 0.0 for s in rig.states_between(held, held + 1300 * PERIOD))
+    diag = rig.diag_at_least(LOOP_DIAG_NAME, "cycles_total", 1)
+    assert diag["clock"] == "lockstep" and diag["lockstep_lost"] == ""
+    held = rig.advance()
     rig.request(DriveRequestKind.DISABLE)
-    assert rig.status.wait_for(
-        lambda r: any(x.recv_ns > t_disable and x.value.state is DriveState.SWITCH_ON_DISABLED
-                      for x in r), 5.0)
+    rig.advance()
+    rig.wait_status(lambda s: s.state is DriveState.SWITCH_ON_DISABLED and s.stamp_ns > held)
 
 
-def test_node_sim_commands_apply_at_the_next_cycle_or_the_previous_stays(topic_rig):
-    rig = topic_rig(**SIM_FAST, command_max_age_cycles=1, watchdog_ms=100.0)
-    applied_next = held = 0
-    # How many answers make it within one cycle depends on the machine's load (two DDS hops
-    # and a Python callback): up to three 2 s windows to see some.
-    for _window in range(3):
-        rig.enable()
-        counter = itertools.count()
-        rig.responder.sent.clear()
-        rig.responder.fn = lambda s, c=counter: _ramp(next(c), period=40)
-        t0 = time.monotonic_ns()
-        time.sleep(2.0)
-        rig.responder.fn = None
-        time.sleep(0.05)
-        sent = dict(rig.responder.sent)
-        states = rig.states_since(t0)
-        # Strict mode: a test process that falls behind for 100 ms trips the watchdog (all
-        # its answers are then late); judge the cycles before a safe stop.
-        stops = [s for s in rig.statuses_since(t0) if s.safe_stop]
-        if stops:
-            assert "watchdog" in stops[0].fault, stops[0]
-            states = [s for s in states if s.stamp_ns < stops[0].stamp_ns]
-        for prev, nxt in itertools.pairwise(states):
-            if prev.stamp_ns not in sent or abs(sent[prev.stamp_ns] - prev.iq_actual) < Q:
-                continue  # unanswered, or answered with the value already in force
-            if abs(nxt.iq_actual - sent[prev.stamp_ns]) < Q:
-                applied_next += 1
-            else:
-                # Not on time: the previous command stays in force (never applied late).
-                assert abs(nxt.iq_actual - prev.iq_actual) < Q, (prev, nxt, sent[prev.stamp_ns])
-                held += 1
-        if applied_next:
-            break
-    diag = rig.diag_after(time.monotonic_ns(), LOOP_DIAG_NAME)
-    print(f"strict: {applied_next} applied at the next cycle, {held} held; "
-          f"on time {diag['commands_on_time']}, late {diag['commands_late']}, "
-          f"superseded {diag['commands_superseded']}")
-    assert int(diag["commands_late_applied"]) == 0
-    assert applied_next >= 1, (applied_next, held, diag)
-    assert int(diag["commands_on_time"]) >= applied_next
+def test_node_lockstep_every_command_applies_at_the_next_cycle(topic_rig):
+    rig = topic_rig(lockstep=True, **SIM_FAST)
+    enabled = _enable_at_hold(rig)
+    held = rig.newest_stamp()
+    rig.responder.fn = lambda s: _ramp((s.stamp_ns - held) // PERIOD, period=40)
+    end = held + 1000 * PERIOD
+    rig.hold(end + 1000 * PERIOD)  # and a /diagnostics after the window
+    sent = dict(rig.responder.sent)
+    states = rig.states_between(held, end + PERIOD)
+    for prev, nxt in itertools.pairwise(states):
+        assert prev.stamp_ns in sent, f"state {prev.stamp_ns} not answered"
+        assert abs(nxt.iq_actual - sent[prev.stamp_ns]) < Q, (prev, nxt, sent[prev.stamp_ns])
+    diag = rig.diag_at_least(LOOP_DIAG_NAME, "commands_on_time", 1000)
+    assert int(diag["commands_late"]) == 0 and int(diag["commands_missing"]) == 0, diag
+    assert enabled < held
+
+
+def test_node_lockstep_lost_command_source_safe_stops_at_the_next_cycle(topic_rig):
+    rig = topic_rig(lockstep=True, **SIM_FAST, **{"lockstep.timeout_ms": 1000.0})
+    _enable_at_hold(rig)
+    last = rig.newest_stamp() + 100 * PERIOD
+    rig.responder.fn = lambda s: 2.0 if s.stamp_ns <= last else None
+    rig.permits.forever()  # lost, we no longer hold the clock anyway
+    stop = rig.wait_status(lambda s: s.safe_stop, timeout=30.0)
+    # The state after `last` goes unanswered; after the wall-clock limit the next cycle sends
+    # zero current (the safe stop), the one after quick-stops; the clock goes on without us.
+    assert "lockstep: no command from 'driver_test'" in stop.fault, stop
+    assert stop.stamp_ns == last + 2 * PERIOD, (stop, last)
+    rig.wait_stamp(last + 200 * PERIOD)
+    states = rig.states_between(last - 10 * PERIOD, last + 200 * PERIOD)
+    assert all(abs(s.iq_actual - 2.0) < Q for s in states if s.stamp_ns <= last + PERIOD)
+    assert all(s.iq_actual == 0.0 for s in states if s.stamp_ns >= stop.stamp_ns)
+    rig.wait_status(lambda s: s.safe_stop and s.state is DriveState.SWITCH_ON_DISABLED)
+    diag = rig.diag_at_least(WATCHDOG_DIAG_NAME, "safe_stops", 1)
+    assert diag["safe_stop_reason"].startswith("lockstep: no command"), diag
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_node_lockstep_non_finite_command_safe_stops(topic_rig, bad):
+    rig = topic_rig(lockstep=True, **SIM_FAST)
+    _enable_at_hold(rig)
+    at = rig.newest_stamp() + 50 * PERIOD
+    rig.responder.fn = lambda s: bad if s.stamp_ns == at else 3.0
+    rig.hold(at + 1500 * PERIOD)
+    stop = rig.wait_status(lambda s: s.safe_stop)
+    assert "non-finite" in stop.fault and stop.stamp_ns == at + PERIOD, (stop, at)
+    states = rig.states_between(at - 20 * PERIOD, at + 100 * PERIOD)
+    assert all(abs(s.iq_actual - 3.0) < Q for s in states if s.stamp_ns <= at)
+    assert all(s.iq_actual == 0.0 for s in states if s.stamp_ns > at)
+    rig.wait_status(lambda s: s.safe_stop and s.state is DriveState.SWITCH_ON_DISABLED)
+    diag = rig.diag_at_least(LOOP_DIAG_NAME, "commands_non_finite", 1)
+    assert int(diag["commands_non_finite"]) == 1 and int(diag["commands_ignored_safe_stop"]) > 0
+
+
+def test_node_lockstep_reject_policy_clamp_and_events_executor(topic_rig):
+    rig = topic_rig(lockstep=True, **SIM_FAST, command_nan_policy="reject", iq_limit_a=10.0,
+                    executor="events")
+    _enable_at_hold(rig)
+    t0 = rig.newest_stamp()
+
+    def k(s) -> int:  # cycles since t0
+        return (s.stamp_ns - t0) // PERIOD
+
+    # Answers to the states k cycles after t0 (the one at t0 went out before: 0 A): up to 1500
+    # +50 A, then -50 A (both beyond the 10 A limit) to 3000, 3 NaNs (fewer than the 5 ms
+    # watchdog: a NaN is no fresh command), then 2 A; each acts at the next cycle.
+    rig.responder.fn = lambda s: (50.0 if k(s) < 1500 else -50.0 if k(s) < 3000
+                                  else math.nan if k(s) < 3003 else 2.0)
+    rig.hold(t0 + 4200 * PERIOD)  # and a /diagnostics after the window
+    states = {s.stamp_ns: s.iq_actual for s in rig.states_between(t0, t0 + 3200 * PERIOD)}
+
+    def iq(cycles: int) -> float:
+        return states[t0 + cycles * PERIOD]
+
+    assert all(abs(iq(c) - 10.0) < Q for c in range(2, 1501))
+    assert all(abs(iq(c) + 10.0) < Q for c in range(1501, 3004))  # NaNs: the previous stays
+    assert all(abs(iq(c) - 2.0) < Q for c in range(3004, 3200))
+    assert not [x.value for x in rig.status.received if x.value.safe_stop]
+    diag = rig.diag_at_least(LOOP_DIAG_NAME, "commands_rejected", 3)
+    assert int(diag["commands_clamped"]) == 2999, diag
+    assert int(diag["commands_rejected"]) == 3 and int(diag["commands_non_finite"]) == 3, diag
+    # Warned once a second of (simulation) time: at the first clamp, 1 s and 2 s later.
+    assert rig.proc.output().count("clamped (total") == 3, rig.proc.output()[-3000:]
+
+
+def test_node_lockstep_drive_fault_reaches_drive_status_and_diagnostics(topic_rig):
+    rig = topic_rig(lockstep=True, **SIM_FAST,
+                    **{"sim.peak_current": 5.0, "sim.overcurrent_trip": 6.0})
+    _enable_at_hold(rig)
+    at = rig.newest_stamp()
+    rig.responder.fn = lambda s: 8.0  # above the simulated drive's 6 A trip level
+    rig.hold(at + 1200 * PERIOD)
+    faulted = rig.wait_status(lambda s: s.state is DriveState.FAULT and s.safe_stop)
+    assert faulted.error_code == ERROR_OVERCURRENT and "0x2310" in faulted.fault
+    # The first 8 A command answers the state after the hold and acts one cycle later; the
+    # drive trips in that period and its statusword says so at the next exchange.
+    assert faulted.stamp_ns == at + 3 * PERIOD, (faulted, at)
+
+    def fault_diag() -> dict[str, str] | None:
+        for x in list(rig.diag.received):
+            drive = _diag_values(x.msg, DRIVE_STATUS_NAME)
+            if drive is not None and drive["_message"] == "FAULT":
+                return drive
+        return None
+    assert wait_until(lambda: fault_diag() is not None, 30.0), "no FAULT on /diagnostics"
+    drive = fault_diag()
+    assert drive["safe_stop"] == "true"
+    assert drive["error_code"] == "0x2310"
+    rig.responder.fn = lambda s: 0.0
+    held = rig.advance()
+    rig.request(DriveRequestKind.FAULT_RESET)
+    rig.advance(100)
+    reset = rig.wait_status(lambda s: s.state is DriveState.SWITCH_ON_DISABLED
+                            and not s.safe_stop and s.stamp_ns > faulted.stamp_ns)
+    assert reset.stamp_ns == held + PERIOD, (reset, held)
+    assert all(s.iq_actual == 0.0 for s in rig.states_between(held, held + 100 * PERIOD))
+
+
+def test_node_lockstep_canopen_emulated_commands_and_lost_source(topic_rig):
+    rig = topic_rig(lockstep=True, backend="canopen", **SIM_FAST, **{"canopen.emulate": True},
+                    **{"lockstep.timeout_ms": 1000.0})
+    first = rig.wait_status(lambda s: True)
+    assert first.backend == "canopen"
+    _enable_at_hold(rig)
+    held = rig.newest_stamp()
+    last = held + 500 * PERIOD
+    rig.responder.fn = lambda s: (_ramp((s.stamp_ns - held) // PERIOD, period=70)
+                                  if s.stamp_ns <= last else None)
+    rig.permits.forever()
+    stop = rig.wait_status(lambda s: s.safe_stop, timeout=30.0)
+    assert stop.backend == "canopen" and "lockstep: no command" in stop.fault, stop
+    assert stop.stamp_ns == last + 2 * PERIOD, (stop, last)
+    rig.wait_stamp(last + 100 * PERIOD)
+    sent = dict(rig.responder.sent)
+    states = rig.states_between(held, last + 100 * PERIOD)
+    # Over CANopen too, each command acts at the next cycle (per-mille units: 0.03 A).
+    for prev, nxt in itertools.pairwise([s for s in states if s.stamp_ns <= last + PERIOD]):
+        assert abs(nxt.iq_actual - sent[prev.stamp_ns]) < Q, (prev, nxt, sent[prev.stamp_ns])
+    assert all(s.iq_actual == 0.0 for s in states if s.stamp_ns >= stop.stamp_ns)
 
 
 def _watchdog_reaction(rig: TopicRig, since_ns: int, watchdog_ms: float) -> None:
@@ -825,126 +1007,6 @@ def test_node_sim_watchdog_stops_current_within_watchdog_plus_one_cycle(topic_ri
     rig.enable()
     t_enabled = time.monotonic_ns()
     assert rig.command_until(2.0, rig.seen_iq(2.0, t_enabled))
-
-
-def _enable_and_get_current(rig: TopicRig, iq: float, attempts: int = 3) -> int:
-    """Enable and stream iq until it flows; returns the monotonic time it was seen."""
-    for _ in range(attempts):
-        rig.enable()
-        t = time.monotonic_ns()
-        if rig.command_until(iq, rig.seen_iq(iq, t), timeout=3.0):
-            return time.monotonic_ns()
-    raise AssertionError(f"no {iq} A after {attempts} enables")
-
-
-@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
-def test_node_sim_non_finite_command_safe_stops(topic_rig, bad):
-    rig = topic_rig(**SIM_FAST, **TOLERANT)
-    for _attempt in range(3):
-        # From the moment the current was seen: a test process that stalls before sending the
-        # bad command lets the watchdog (100 ms) stop the drive first, and that stop must count.
-        t_bad = _enable_and_get_current(rig, 3.0)
-        rig.command(bad)
-        assert rig.status.wait_for(
-            lambda r, t=t_bad: any(x.recv_ns > t and x.value.safe_stop for x in r), 5.0)
-        stop = next(s for s in rig.statuses_since(t_bad) if s.safe_stop)
-        if "non-finite" in stop.fault:
-            break
-        assert "watchdog" in stop.fault, stop  # this process stalled: try again
-    else:
-        raise AssertionError("the non-finite command never reached an enabled drive")
-    time.sleep(0.05)
-    after = [s for s in rig.states_since(t_bad) if s.stamp_ns > stop.stamp_ns]
-    assert after and all(s.iq_actual == 0.0 for s in after)
-    rig.wait_status(lambda s: s.safe_stop and s.state is DriveState.SWITCH_ON_DISABLED)
-    diag = rig.diag_after(time.monotonic_ns(), LOOP_DIAG_NAME)
-    assert int(diag["commands_non_finite"]) >= 1
-
-
-def test_node_sim_non_finite_reject_policy_clamp_and_events_executor(topic_rig):
-    rig = topic_rig(**SIM_FAST, **TOLERANT, command_nan_policy="reject", iq_limit_a=10.0,
-                    executor="events")
-    t0 = time.monotonic_ns()
-    _enable_and_get_current(rig, 2.0)
-    # Beyond the 10 A limit: clamped.
-    assert rig.command_until(50.0, rig.seen_iq(10.0, t0), keep_enabled=True)
-    assert rig.command_until(-50.0, rig.seen_iq(-10.0, t0), keep_enabled=True)
-    for _attempt in range(3):
-        for _ in range(5):
-            rig.command(math.nan)
-            time.sleep(0.005)
-        if int(rig.diag_after(time.monotonic_ns(), LOOP_DIAG_NAME)["commands_non_finite"]):
-            break
-        # A stall of this process let the watchdog stop the drive first (the NaNs were then
-        # ignored under the safe stop): current again, then the NaNs again.
-        rig.command_until(-50.0, rig.seen_iq(-10.0, time.monotonic_ns()), keep_enabled=True)
-    rig.command_until(-50.0, lambda: False, timeout=1.0, keep_enabled=True)
-    rig.request(DriveRequestKind.DISABLE)
-    states = rig.states_since(t0)
-    assert max(abs(s.iq_actual) for s in states) == pytest.approx(10.0, abs=Q)
-    stops = [x.value for x in rig.status.received if x.value.safe_stop]
-    assert all("watchdog" in s.fault for s in stops), stops  # never for the NaNs
-    diag = rig.diag_after(time.monotonic_ns(), LOOP_DIAG_NAME)
-    assert int(diag["commands_clamped"]) > 10
-    assert int(diag["commands_rejected"]) >= 1 and int(diag["commands_non_finite"]) >= 1
-    warnings = rig.proc.output().count("clamped")
-    assert 1 <= warnings <= 4  # throttled to one a second over ~1.5 s of clamping
-
-
-def test_node_sim_drive_fault_reaches_drive_status_and_diagnostics(topic_rig):
-    rig = topic_rig(**SIM_FAST, **TOLERANT,
-                    **{"sim.peak_current": 5.0, "sim.overcurrent_trip": 6.0})
-    faulted = None
-    for _attempt in range(3):
-        rig.enable()
-        t = time.monotonic_ns()
-        # Above the simulated drive's 6 A trip level.
-        rig.command_until(8.0, lambda t=t: any(s.state is DriveState.FAULT and s.safe_stop
-                                               for s in rig.statuses_since(t)), timeout=3.0)
-        faulted = next((s for s in rig.statuses_since(t)
-                        if s.state is DriveState.FAULT and s.safe_stop), None)
-        if faulted is not None:
-            break
-        rig.request(DriveRequestKind.FAULT_RESET)  # a watchdog stop came first: again
-    assert faulted is not None, [x.value for x in rig.status.received]
-    assert faulted.error_code == ERROR_OVERCURRENT and "0x2310" in faulted.fault
-    drive = rig.diag_after(time.monotonic_ns(), DRIVE_STATUS_NAME)
-    assert drive["_message"] == "FAULT" and drive["safe_stop"] == "true"
-    assert drive["error_code"] == "0x2310"
-    t_reset = time.monotonic_ns()
-    rig.request(DriveRequestKind.FAULT_RESET)
-    rig.wait_status(lambda s: s.state is DriveState.SWITCH_ON_DISABLED and not s.safe_stop
-                    and s.stamp_ns > faulted.stamp_ns)
-    assert all(s.iq_actual == 0.0 for s in rig.states_since(t_reset))
-
-
-def test_node_canopen_emulated_enable_commands_and_watchdog(topic_rig):
-    watchdog_ms = 50.0
-    rig = topic_rig(backend="canopen", **SIM_FAST, **{"canopen.emulate": True},
-                    command_max_age_cycles=63, watchdog_ms=watchdog_ms)
-    first = rig.wait_status(lambda s: True)
-    assert first.backend == "canopen"
-    t0 = time.monotonic_ns()
-    time.sleep(1.0)
-    stamps = [s.stamp_ns for s in rig.states_since(t0)]
-    rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
-    rig.enable()
-    counter = itertools.count()
-    t_cmd = time.monotonic_ns()
-    rig.responder.fn = lambda s: _ramp(next(counter), period=70)
-    assert wait_until(lambda: any(s.iq_actual != 0.0 for s in rig.states_since(t_cmd)), 10.0)
-    time.sleep(0.3)
-    rig.responder.fn = None
-    t_stop = time.monotonic_ns()
-    status = rig.wait_status(lambda s: s.safe_stop and "watchdog" in s.fault, timeout=10.0)
-    assert status.backend == "canopen"
-    time.sleep(0.2)
-    assert all(s.iq_actual == 0.0 for s in rig.states_since(t_stop + 200_000_000))
-    _watchdog_reaction(rig, t_cmd, watchdog_ms)
-    diag = rig.diag_after(time.monotonic_ns(), LOOP_DIAG_NAME)
-    print(f"canopen emulated: rate {rate:.0f} Hz, lateness p99 {diag['lateness_p99_us']} us, "
-          f"work p50 {diag['work_p50_us']} us, overruns {diag['overruns']}")
-    assert rate >= 500.0, rate  # an in-process emulated slave shares the 2 busy cores
 
 
 # =============================================================================================

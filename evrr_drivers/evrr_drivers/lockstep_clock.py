@@ -65,9 +65,9 @@ class LockstepGate:
             if participant not in self._permits:
                 self.unknown_permits += 1
                 return False
-            previous = self._permits[participant]
-            # A permit never takes back time already granted (a reordered old message).
-            self._permits[participant] = until_ns if previous is None else max(previous, until_ns)
+            # The newest permit counts (one writer per participant: delivered in order); one
+            # below the time already reached stops the clock where it is.
+            self._permits[participant] = until_ns
             self._cond.notify_all()
             return True
 

@@ -36,8 +36,10 @@ Measured per form over the window (JSON: forms.<form>.*):
   probe's coverage (commands received per driver cycle; it loses some when starved).
 - loop: the driver's lateness p99 (median of its per-second values), lateness/work/period
   max, work p50, overruns, skipped cycles, safe stops in the window.
-- recorder: messages_per_s from the monitor's bag_written counter over the window, dropped;
-  bag: the closed bag's metadata.yaml (message count, duration, rate, per-topic counts).
+- recorder: messages_per_s from the monitor's bag_written counter over the window (or, when
+  its diagnostics did not bound the window, over the whole closed bag: messages_per_s_source),
+  dropped; bag: the closed bag's metadata.yaml (message count, duration, rate, per-topic
+  counts).
 - cpu: utime + stime (/proc/<pid>/stat) over the window per node process, in percent of one
   core, with its SCHED_FIFO thread count; the probe; the machine's busy share (/proc/stat)
   and what is left of it for other programs (the load from elsewhere).
@@ -693,9 +695,15 @@ def summarise_form(runs: list[RunData]) -> dict[str, Any]:
             "written": written, "dropped": sum(m["bag_dropped"] for m in mons),
             "diag_window_s": dt,
         }
+    recorder["messages_per_s_source"] = "monitor_diagnostics"
     bags = [r.bag for r in good if r.bag]
     if bags:
         recorder["bag"] = bags[-1]  # the last run's closed bag (whole recording)
+        if recorder["messages_per_s"] is None:
+            # The monitor's diagnostics did not bound the window (a short one on a loaded
+            # machine): the rate over the whole closed bag instead.
+            recorder["messages_per_s"] = bags[-1].get("messages_per_s")
+            recorder["messages_per_s_source"] = "bag"
     recorder.update(bag_cover)
     doc["recorder"] = recorder
     window_s = sum(r.window_s for r in good)
