@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from evrr_msgs_py.lockstep import LockstepPermit
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
@@ -76,11 +77,13 @@ CONTRACT_VALUES: dict[type, st.SearchStrategy] = {
     JumpReport: st.builds(
         JumpReport, any_float, any_float, any_float, any_float, any_float, any_float, any_float,
         any_float, st.dictionaries(text, any_float, max_size=6), st.booleans(), text,
+        st.sampled_from(["", "realtime", "lockstep"]),
     ),
     SimTruth: st.builds(
         SimTruth, stamps, any_float, any_float, any_float, any_float, any_float, any_float,
         st.booleans(),
     ),
+    LockstepPermit: st.builds(LockstepPermit, text.filter(bool), stamps),
 }
 
 

@@ -26,7 +26,6 @@ from typing import Any
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticStatus
-from sensor_msgs.msg import JointState
 from evrr_control.platform_params import build_platform
 from evrr_drivers.drive import make_drive
 from evrr_drivers.driver_node import (
@@ -54,6 +53,7 @@ from evrr_msgs_py.drive import (
     MotorState,
 )
 from evrr_msgs_py.params import ParameterConfigError
+from sensor_msgs.msg import JointState
 
 from evrr_msgs_py import topics
 from tests.support.ros_processes import (
@@ -1117,6 +1117,14 @@ BAD_CONFIGS = [
      "refused 0x6073 max current = 3333"),
     ({"backend": "canopen", "canopen.interface": "virtual", "canopen.channel": "evrr-nobody",
       "canopen.sdo_timeout_s": 0.05}, "did not come up"),
+    # The lockstep clock drives simulated hardware only: refused before anything is enabled.
+    ({"clock": "lockstep", "backend": "canopen"}, "parameter 'clock' = 'lockstep' needs a "
+                                                  "simulated drive"),
+    ({"clock": "wallclock"}, "clock"),
+    ({"lockstep.real_time_factor": -1.0}, "lockstep.real_time_factor"),
+    ({"lockstep.timeout_ms": 0.0}, "lockstep.timeout_ms"),
+    ({"lockstep.command_source": "jump_controller"}, "must be one of lockstep.participants"),
+    ({"lockstep.participants": ["monitor", "monitor"]}, "names a node twice"),
 ]
 
 

@@ -273,8 +273,12 @@ def test_recorder_writes_the_wire_bytes_of_raw_subscriptions(ros_session, tmp_pa
     while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
         time.sleep(0.02)
     n = 500
-    for i in range(n):
-        pub.publish(MotorState(T0 + i * 1_000_000, 0.01 * i, 1.0, float(i)).to_msg())
+    # Exact CDR bytes published raw (zeroed padding, as the stack's nodes publish): the bag
+    # must hold these very bytes.
+    sent = [serialize_for_bag(MotorState(T0 + i * 1_000_000, 0.01 * i, 1.0, float(i)).to_msg())
+            for i in range(n)]
+    for i, data in enumerate(sent):
+        pub.publish(data)
         if i % 50 == 0:
             time.sleep(0.005)
     deadline = time.monotonic() + 10
@@ -291,13 +295,12 @@ def test_recorder_writes_the_wire_bytes_of_raw_subscriptions(ros_session, tmp_pa
         efforts = [store.deserialize_cdr(raw, conn.msgtype).effort[0] for raw in raws]
         qos = conn.ext.offered_qos_profiles[0]
     assert efforts == [float(i) for i in range(n)]
-    # serialize_for_bag reproduces the wire bytes exactly (what direct writes rely on).
-    assert raws[7] == serialize_for_bag(
-        MotorState(T0 + 7 * 1_000_000, 0.07, 1.0, 7.0).to_msg())
+    assert raws == sent  # the wire bytes, untouched
     # The offered QoS is the publisher's as the ROS graph reports it (as rosbag2 records it):
-    # reliability and durability as offered, liveliness resolved by DDS (the contract leaves
-    # it 'system_default'); history and depth are not part of the discovery data.
-    assert qos.reliability.name == "RELIABLE" and qos.durability.name == "VOLATILE"
+    # reliability and durability as offered (the state stream is transient-local, for late
+    # joiners), liveliness resolved by DDS (the contract leaves it 'system_default'); history
+    # and depth are not part of the discovery data.
+    assert qos.reliability.name == "RELIABLE" and qos.durability.name == "TRANSIENT_LOCAL"
     assert qos.liveliness.name == "AUTOMATIC"
 
 

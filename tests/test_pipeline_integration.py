@@ -5,7 +5,7 @@ does), the sim backend (and the canopen backend on the emulated Elmo), assertion
 crosses the topics (in-process probes) and on the recorded bag read with the independent
 `rosbags` reader. Every run is on the driver's lockstep clock (clock: lockstep, use_sim_time
 everywhere) with the test's observer as a lockstep participant that positions at 0.1 s, starts
-at 1.5 s and ends the run at 4.0 s of simulation time (evrr_drivers.lockstep_schedule). So
+at 1.0 s and ends the run at 2.6 s of simulation time (evrr_drivers.lockstep_schedule). So
 every assertion here is about the pipeline's logic, never about how the machine scheduled its
 threads: the same run gives the same bag, idle or loaded, composed or as separate processes.
 Each run is made once per module and shared by the tests that look at it:
@@ -74,11 +74,16 @@ from tests.support.ros_processes import DOMAINS, REPO_ROOT, VENV_BIN, NodeProces
 
 pytestmark = pytest.mark.slow
 
-SCHEDULE = LockstepSchedule()
+# Positioning from the sagged start ends at ~0.84 s, the landing settles at ~1.9 s after the
+# start: 2600 cycles hold the whole jump.
+SCHEDULE = LockstepSchedule(position_at_s=0.1, start_at_s=1.0, end_at_s=2.6)
 T_POSITION, T_START, T_END = SCHEDULE.stamps(PERIOD_NS)
 KILL_CONTROLLER_AT = T_START + 20 * PERIOD_NS
 KILL_MONITOR_AT = T_START + 100 * PERIOD_NS
 CANOPEN_OVERRIDES = {"driver_node": {"canopen.emulate": "true"}}
+# The kill runs wait this long (wall clock) for the killed participant before the driver
+# declares it lost; the others answer within milliseconds.
+KILL_OVERRIDES = {"driver_node": {"lockstep.timeout_ms": "2000.0"}}
 # Topics whose every message must be the same bytes in two lockstep runs of the same jump
 # (/diagnostics and /evrr/lockstep carry wall-clock figures and are left out).
 DETERMINISTIC_TOPICS = (topics.MOTOR_STATE.name, topics.CURRENT_COMMAND.name,
@@ -204,9 +209,10 @@ SCENARIOS: dict[str, Scenario] = {
     "composed": Scenario("composed", "sim", {}, _jump_scenario),
     "composed_loaded": Scenario("composed", "sim", {}, _jump_scenario, busy_processes=2),
     "processes": Scenario("processes", "sim", {}, _jump_scenario),
-    "kill_controller": Scenario("processes", "sim", {}, _kill_controller_scenario),
-    "kill_monitor": Scenario("composed", "sim", {}, _kill_monitor_scenario),
-    "kill_monitor_processes": Scenario("processes", "sim", {}, _kill_monitor_scenario),
+    "kill_controller": Scenario("processes", "sim", KILL_OVERRIDES, _kill_controller_scenario),
+    "kill_monitor": Scenario("composed", "sim", KILL_OVERRIDES, _kill_monitor_scenario),
+    "kill_monitor_processes": Scenario("processes", "sim", KILL_OVERRIDES,
+                                       _kill_monitor_scenario),
     "canopen": Scenario("composed", "canopen", CANOPEN_OVERRIDES, _jump_scenario),
 }
 
@@ -522,6 +528,43 @@ def test_readme_main_command(tmp_path: Path) -> None:
     assert np.array_equal(bag.motor["stamp"], bag.knee["stamp"])
     data = png.read_bytes()
     assert data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) > 10_000
+
+
+def _evrr_jump(out_dir: Path, *argv: str, busy: int = 0) -> str:
+    """evrr_jump as a user runs it; busy: CPU-bound processes beside it. Its output."""
+    hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(busy)]
+    try:
+        proc = subprocess.run([str(VENV_BIN / "evrr_jump"), "--out-dir", str(out_dir),
+                               "--no-plot", *argv], cwd=REPO_ROOT,
+                              env=ros_env(DOMAINS.allocate()), capture_output=True, text=True,
+                              timeout=300)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-3000:]
+    return out
+
+
+def _report_lines(out: str) -> list[str]:
+    lines = out.splitlines()
+    first = next(i for i, ln in enumerate(lines) if ln.startswith("Jump report"))
+    last = next(i for i, ln in enumerate(lines) if ln.startswith("[evrr_jump] bag:"))
+    return lines[first:last]
+
+
+def test_evrr_jump_lockstep_twice_idle_and_loaded_same_report_same_payloads(tmp_path):
+    idle = _evrr_jump(tmp_path / "idle", "--clock", "lockstep")
+    loaded = _evrr_jump(tmp_path / "loaded", "--clock", "lockstep", busy=2)
+    report = _report_lines(idle)
+    assert any("lockstep clock" in ln for ln in report), report
+    assert report == _report_lines(loaded)
+    problems = payload_differences(topic_payloads(tmp_path / "idle" / "bag", DETERMINISTIC_TOPICS),
+                                   topic_payloads(tmp_path / "loaded" / "bag",
+                                                  DETERMINISTIC_TOPICS))
+    assert not problems, problems
+    print("\n" + "\n".join(report))
 
 
 def _kill_group(pgid: int) -> bool:

@@ -91,6 +91,27 @@ def lockstep_overrides(form: str, operators: Sequence[str] = ()) -> dict[str, di
             "monitor": {"use_sim_time": "true"}}
 
 
+def _is_true(text: str | None) -> bool:
+    return str(text).strip().lower() in ("true", "1", "yes", "on")
+
+
+def check_clock(params: dict[str, dict[str, str]]) -> None:
+    """One clock for the whole pipeline: use_sim_time on a node needs the driver's lockstep
+    clock (nothing else publishes /clock, its timers would never fire), and the lockstep
+    clock needs use_sim_time on every node (a node on wall time cannot be paced by it).
+    ValueError names the node and the setting."""
+    lockstep = params["driver_node"].get("clock", "realtime").strip("'\" ") == "lockstep"
+    for node, values in params.items():
+        sim_time = _is_true(values.get("use_sim_time"))
+        if sim_time and not lockstep:
+            raise ValueError(f"{node}:use_sim_time=true without the driver's lockstep clock: "
+                             "nothing would publish /clock and the node's timers would never "
+                             "fire (use --clock lockstep)")
+        if lockstep and not sim_time:
+            raise ValueError(f"driver_node:clock=lockstep but {node} is not on simulation time "
+                             f"({node}:use_sim_time is not true; use --clock lockstep)")
+
+
 def jump_pipeline(
     config: Path | None = None,
     backend: str = "sim",
@@ -118,6 +139,7 @@ def jump_pipeline(
         monitor["bag_dir"] = str(bag_dir)
     driver = {"backend": backend, **base.get("driver_node", {}), **extra.get("driver_node", {})}
     controller = {**base.get("jump_controller", {}), **extra.get("jump_controller", {})}
+    check_clock({"driver_node": driver, "jump_controller": controller, "monitor": monitor})
     specs = [NodeSpec("evrr_control", "monitor", "monitor", (shared, cfg / "monitor.yaml"),
                       {"monitor": monitor})]
     if form == "composed":

@@ -249,18 +249,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out_dir = args.out_dir or Path("runs") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    out_dir.mkdir(parents=True, exist_ok=True)
     bag_dir = out_dir / "bag"
     cfg = args.config_dir or config_dir()
     for name in ("platform_1dof.yaml", "driver.yaml", "jump_controller.yaml", "monitor.yaml"):
         if not (cfg / name).is_file():
             print(f"error: params file {cfg / name} missing", file=sys.stderr)
             return 2
-
-    launcher = Launcher(jump_pipeline(cfg, args.backend, bag_dir, extra, form=args.pipeline,
-                                      clock=args.clock,
-                                      operators=[OPERATOR_NAME] if lockstep else ()),
-                        log_dir=out_dir / "logs")
+    try:
+        specs = jump_pipeline(cfg, args.backend, bag_dir, extra, form=args.pipeline,
+                              clock=args.clock, operators=[OPERATOR_NAME] if lockstep else ())
+    except ValueError as exc:
+        parser.error(str(exc))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    launcher = Launcher(specs, log_dir=out_dir / "logs")
     print(f"[evrr_jump] starting pipeline ({args.pipeline}, {args.backend} backend, "
           f"{args.clock} clock), logs in {out_dir / 'logs'}", flush=True)
     launcher.start()
@@ -340,8 +341,11 @@ def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
     if not op.wait_for(lambda: op.phase in TERMINAL or not alive(), min(20.0, left())):
         print(f"error: the jump did not finish in time (phase {op.phase})", file=sys.stderr)
         return 1
-    if not op.wait_for(lambda: op.report is not None or not alive(), min(10.0, left())):
-        print("error: no jump report from the monitor", file=sys.stderr)
+    # The monitor reports once it has processed the jump's last state; on a loaded machine it
+    # runs behind the stream, so wait for it as long as the job's time allows.
+    if not op.wait_for(lambda: op.report is not None or not alive(), left()):
+        print("error: no jump report from the monitor within the job's --timeout",
+              file=sys.stderr)
         return 1
     if op.phase == JumpPhase.FAULT:
         print(f"error: the jump ended in a fault: {op.phases[-1].reason}", file=sys.stderr)
@@ -368,7 +372,8 @@ def run_lockstep(op: Operator, launcher: Launcher, interrupted: threading.Event,
                   f"{failure_cause(failed)}", file=sys.stderr)
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    if not op.wait_for(lambda: op.report is not None or not alive(), 10.0):
+    # The monitor has recorded the run's end (run_schedule waited for it): its report is out.
+    if not op.wait_for(lambda: op.report is not None or not alive(), 30.0):
         print("error: no jump report from the monitor", file=sys.stderr)
         return 1
     if phase is JumpPhase.FAULT:

@@ -24,6 +24,7 @@ from evrr_msgs_py.ros_env import RosEnvironmentError, child_environment
 from evrr_msgs_py.runtime import EXIT_CONFIG_ERROR, EXIT_RUNTIME_ERROR, EXIT_WITH_PARENT_VAR
 
 from .bringup import (
+    CLOCKS,
     OVERRIDE_NODES,
     PIPELINE_FORMS,
     NodeSpec,
@@ -114,6 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backend", choices=("sim", "canopen"), default="sim")
     parser.add_argument("--pipeline", choices=PIPELINE_FORMS, default="composed",
                         help="controller composed into the driver process, or separate processes")
+    parser.add_argument("--clock", choices=CLOCKS, default="realtime",
+                        help="realtime (default) or lockstep: simulation time owned by the "
+                        "driver (simulated backends), every node on use_sim_time; the clock "
+                        "starts once the monitor (and a separate controller) are up")
     parser.add_argument("--config-dir", type=Path, default=None, help="params files directory")
     parser.add_argument("--bag-dir", type=Path, default=None, help="where the monitor records")
     parser.add_argument("--log-dir", type=Path, default=None, help="per-node log files")
@@ -127,13 +132,20 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     try:
-        launcher = Launcher(jump_pipeline(args.config_dir or config_dir(), args.backend,
-                                          args.bag_dir, extra, form=args.pipeline),
-                            log_dir=args.log_dir)
+        specs = jump_pipeline(args.config_dir or config_dir(), args.backend, args.bag_dir,
+                              extra, form=args.pipeline, clock=args.clock)
+    except ValueError as exc:
+        parser.error(str(exc))
+    try:
+        launcher = Launcher(specs, log_dir=args.log_dir)
         launcher.start()
     except (RosEnvironmentError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.clock == "lockstep":
+        print("[evrr_launch] lockstep clock: simulation time starts once every participant "
+              "has sent its permit (the driver's log names any it still waits for)",
+              file=sys.stderr, flush=True)
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())

@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from evrr_msgs_py.lockstep import LockstepPermit
 from evrr_msgs_py.stamps import ns_from_time, time_from_ns
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -68,6 +69,8 @@ def sample_value(spec: topics.TopicSpec, n: int) -> Any:
         return JumpReport(float(n), x, x, x, x, x, x, x, {"burst": x}, True, "")
     if contract is SimTruth:
         return SimTruth(t, x, x, x, x, x, x, n % 2 == 0)
+    if contract is LockstepPermit:
+        return LockstepPermit(f"participant_{n % 3}", t)
     if spec is topics.DIAGNOSTICS:
         return (t, f"sample {n}")
     raise KeyError(f"no samples for topic {spec.name}")

@@ -33,6 +33,9 @@ from ..platform_params import MODEL_PARAM_SPECS, PREFIX, Platform, build_platfor
 from .bag_reader import Bag
 
 MODEL_PARAMS_KEY = "evrr.model_parameters"
+CLOCK_KEY = "evrr.clock"  # realtime | lockstep (the monitor writes it)
+CLOCK_TEXT = {"lockstep": "lockstep (simulation time, deterministic)",
+              "realtime": "realtime (the machine's clock)"}
 REQUIRED_TOPICS = (topics.MOTOR_STATE, topics.JUMP_PHASE, topics.CURRENT_COMMAND)
 _MODEL_SPECS = {s.name: s for s in MODEL_PARAM_SPECS}
 
@@ -72,6 +75,7 @@ class JumpAnalysis:
     stats: SampleStats
     recorded_report: JumpReport | None = None
     knee_check: KneeStateCheck = field(default_factory=KneeStateCheck)
+    clock: str = ""  # the run's clock as the recorder wrote it (evrr.clock): '' = not said
 
     @property
     def complete(self) -> bool:
@@ -245,6 +249,7 @@ def analyse(bag: Bag, platform: Platform, model_source: str = "",
         jumps=sum(1 for t in transitions if t.phase == JumpPhase.BURST),
         missing_topics=missing, problems=problems, stats=_sample_stats(stamps),
         recorded_report=_recorded_report(bag), knee_check=_knee_check(bag, series),
+        clock=bag.raw.custom_data.get(CLOCK_KEY, ""),
     )
 
 
@@ -256,7 +261,8 @@ def _fmt(value: float, scale: float = 1.0, digits: int = 4) -> str:
 def format_analysis(a: JumpAnalysis) -> str:
     r = a.report
     deg = 180.0 / math.pi
-    lines = [f"EVRR-K jump analysis of {a.bag_path}", f"  model: {a.model_source}"]
+    lines = [f"EVRR-K jump analysis of {a.bag_path}", f"  model: {a.model_source}",
+             f"  clock: {CLOCK_TEXT.get(a.clock, a.clock or 'not recorded (an older bag)')}"]
     st = a.stats
     lines.append(f"  motor_state samples: {st.count} over {_fmt(st.duration_s)} s, median period "
                  f"{_fmt(st.median_period_s, 1e3)} ms, largest gap {_fmt(st.max_gap_periods, 1, 3)}"
@@ -300,6 +306,7 @@ def analysis_json(a: JumpAnalysis) -> dict[str, Any]:
     return {
         "bag": str(a.bag_path),
         "model_source": a.model_source,
+        "clock": a.clock or None,
         "complete": a.complete,
         "missing": r.missing,
         "missing_topics": a.missing_topics,
