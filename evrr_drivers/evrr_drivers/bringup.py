@@ -87,6 +87,13 @@ def lockstep_overrides(form: str, operators: Sequence[str] = ()) -> dict[str, di
     driver = {"use_sim_time": "true", "clock": "lockstep",
               "lockstep.participants": "[" + ", ".join(f"'{p}'" for p in participants) + "]",
               "lockstep.command_source": "jump_controller" if form == "processes" else "''"}
+    if form == "processes":
+        # The EventsExecutor: every state waits for its answer, so the executor's cost per
+        # callback is the clock's pace (measured: 16 s instead of 29 s for the whole
+        # evrr_jump run); it serves callbacks in arrival order, which keeps a drive request
+        # (acknowledged before its command is sent) ahead of that command. (The composed
+        # controller's guard condition needs the SingleThreadedExecutor.)
+        driver["executor"] = "events"
     return {"driver_node": driver, "jump_controller": {"use_sim_time": "true"},
             "monitor": {"use_sim_time": "true"}}
 

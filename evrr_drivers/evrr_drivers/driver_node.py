@@ -771,6 +771,7 @@ class DriverNode(EvrrNode):
             self._pub_clock = self.create_publisher(
                 topics.CLOCK.msg_type, topics.CLOCK.name, topics.CLOCK.qos)
             self._clock_msg = topics.CLOCK.msg_type()
+            self._own_clock_source = self._take_own_clock()
             self.create_subscription(topics.LOCKSTEP.msg_type, topics.LOCKSTEP.name,
                                      self._on_permit, topics.LOCKSTEP.qos)
         if cycle_hook is None:
@@ -816,10 +817,25 @@ class DriverNode(EvrrNode):
         )
 
     # -- lockstep ---------------------------------------------------------------------------
+    def _take_own_clock(self):
+        """The driver is the clock: its node's ROS clock (use_sim_time) is set from the loop
+        directly instead of through a subscription to its own /clock, a 1 kHz callback that
+        would contend with the loop for the GIL. Returns the clock callback to call per cycle
+        (rclpy's TimeSource, the same code the subscription runs), or None without sim time."""
+        source = self._time_source  # rclpy has no public handle on the node's TimeSource
+        if not source.ros_time_is_active:
+            return None
+        if source._clock_sub is not None:
+            self.destroy_subscription(source._clock_sub)
+            source._clock_sub = None
+        return source.clock_callback
+
     def _publish_clock(self, t_ns: int) -> None:
         stamp = self._clock_msg.clock
         stamp.sec, stamp.nanosec = divmod(t_ns, 1_000_000_000)
         self._pub_clock.publish(self._clock_msg)
+        if self._own_clock_source is not None:
+            self._own_clock_source(self._clock_msg)
 
     def _publish_status_acked(self, msg: Any) -> None:
         """Lockstep: the status reaches every reader before the state that follows it."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import math
 import signal
+import struct
 import sys
 import threading
 import time
@@ -22,7 +23,6 @@ from pathlib import Path
 import rclpy
 from evrr_msgs_py.lockstep import LockstepPermit, PermitPublisher
 from evrr_msgs_py.ros_env import RosEnvironmentError, apply_network_defaults
-from evrr_msgs_py.stamps import ns_from_time
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -84,12 +84,16 @@ class Operator(Node):
                                  self._on_phase, topics.JUMP_PHASE.qos)
         self.create_subscription(topics.JUMP_REPORT.msg_type, topics.JUMP_REPORT.name,
                                  self._on_report, topics.JUMP_REPORT.qos)
-        self.create_subscription(topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name,
-                                 self._on_motor_state, topics.MOTOR_STATE.qos)
-        self.create_subscription(topics.KNEE_STATE.msg_type, topics.KNEE_STATE.name,
-                                 self._on_knee_state, topics.KNEE_STATE.qos)
+        if not lockstep:
+            # Readiness in real time (pipeline_up); the lockstep clock waits for its
+            # participants itself, and 1 kHz callbacks here would slow it down.
+            self.create_subscription(topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name,
+                                     self._on_motor_state, topics.MOTOR_STATE.qos)
+            self.create_subscription(topics.KNEE_STATE.msg_type, topics.KNEE_STATE.name,
+                                     self._on_knee_state, topics.KNEE_STATE.qos)
+        # Raw: only the stamp is read (the newest answered state, for the lockstep schedule).
         self.create_subscription(topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name,
-                                 self._on_command, topics.CURRENT_COMMAND.qos)
+                                 self._on_command, topics.CURRENT_COMMAND.qos, raw=True)
 
     def _on_motor_state(self, _msg) -> None:
         self.motor_states += 1
@@ -103,9 +107,11 @@ class Operator(Node):
             with self.changed:
                 self.changed.notify_all()
 
-    def _on_command(self, msg) -> None:
+    def _on_command(self, data: bytes) -> None:
         self.commands += 1
-        stamp = ns_from_time(msg.header.stamp)
+        # header.stamp right after the 4-byte CDR encapsulation (JointState: Header first).
+        sec, nanosec = struct.unpack_from("<iI", data, 4)
+        stamp = sec * 1_000_000_000 + nanosec
         if self.commands == 1 or (self.permits is not None and stamp > self._answered_ns):
             with self.changed:
                 self._answered_ns = max(self._answered_ns, stamp)
