@@ -297,10 +297,9 @@ def test_recorder_writes_the_wire_bytes_of_raw_subscriptions(ros_session, tmp_pa
     assert efforts == [float(i) for i in range(n)]
     assert raws == sent  # the wire bytes, untouched
     # The offered QoS is the publisher's as the ROS graph reports it (as rosbag2 records it):
-    # reliability and durability as offered (the state stream is transient-local, for late
-    # joiners), liveliness resolved by DDS (the contract leaves it 'system_default'); history
-    # and depth are not part of the discovery data.
-    assert qos.reliability.name == "RELIABLE" and qos.durability.name == "TRANSIENT_LOCAL"
+    # reliability and durability as offered, liveliness resolved by DDS (the contract leaves
+    # it 'system_default'); history and depth are not part of the discovery data.
+    assert qos.reliability.name == "RELIABLE" and qos.durability.name == "VOLATILE"
     assert qos.liveliness.name == "AUTOMATIC"
 
 

@@ -726,8 +726,10 @@ class DriverNode(EvrrNode):
                 f"node '{NODE_NAME}': the {config.backend} drive did not come up: {exc}"
             ) from exc
 
+        lockstep = config.lockstep
         self._pub_state = self.create_publisher(
-            topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name, topics.MOTOR_STATE.qos)
+            topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name,
+            topics.stream_qos(topics.MOTOR_STATE, lockstep))
         # Lockstep: a writer history of one sample makes Fast DDS piggyback a heartbeat on
         # every status, so its acknowledgements come within a round trip (with the contract's
         # 10 they wait for the periodic heartbeat, 3 s). Every status is acknowledged before
@@ -737,11 +739,12 @@ class DriverNode(EvrrNode):
             qos.ACKED_LATCHED if config.lockstep else topics.DRIVE_STATUS.qos)
         self._pub_command = self.create_publisher(
             topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name,
-            topics.CURRENT_COMMAND.qos)
+            topics.stream_qos(topics.CURRENT_COMMAND, lockstep))
         self._pub_truth = None
         if drive.sim_truth() is not None:
             self._pub_truth = self.create_publisher(
-                topics.SIM_TRUTH.msg_type, topics.SIM_TRUTH.name, topics.SIM_TRUTH.qos)
+                topics.SIM_TRUTH.msg_type, topics.SIM_TRUTH.name,
+                topics.stream_qos(topics.SIM_TRUTH, lockstep))
         self._pub_diag = self.create_publisher(
             topics.DIAGNOSTICS.msg_type, topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.qos)
 

@@ -92,8 +92,11 @@ class Operator(Node):
             self.create_subscription(topics.KNEE_STATE.msg_type, topics.KNEE_STATE.name,
                                      self._on_knee_state, topics.KNEE_STATE.qos)
         # Raw: only the stamp is read (the newest answered state, for the lockstep schedule).
+        # (Transient-local in lockstep: the clock may reach the first command time before this
+        # reader has matched; it then still sees that answer.)
         self.create_subscription(topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name,
-                                 self._on_command, topics.CURRENT_COMMAND.qos, raw=True)
+                                 self._on_command,
+                                 topics.stream_qos(topics.CURRENT_COMMAND, lockstep), raw=True)
 
     def _on_motor_state(self, _msg) -> None:
         self.motor_states += 1

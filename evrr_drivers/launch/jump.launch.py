@@ -1,8 +1,12 @@
 """ros2 launch evrr_drivers jump.launch.py [backend:=sim|canopen] [bag_dir:=...]
+    [pipeline:=composed|processes] [clock:=realtime|lockstep]
 
 The same nodes and parameters files as `evrr_launch` (both read evrr_drivers.bringup).
 """
 
+import tempfile
+
+import yaml
 from evrr_drivers.bringup import jump_pipeline
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
@@ -14,15 +18,21 @@ def _nodes(context):
     backend = LaunchConfiguration("backend").perform(context)
     bag_dir = LaunchConfiguration("bag_dir").perform(context) or None
     form = LaunchConfiguration("pipeline").perform(context)
+    clock = LaunchConfiguration("clock").perform(context)
     actions = []
-    for spec in jump_pipeline(backend=backend, bag_dir=bag_dir, form=form):
-        overrides = {k: v for params in spec.overrides.values() for k, v in params.items()}
+    for spec in jump_pipeline(backend=backend, bag_dir=bag_dir, form=form, clock=clock):
+        # Overrides per node section (a composed process hosts two nodes with their own
+        # parameters), parsed as YAML like `-p`, in a params file after the shipped ones.
+        sections = {node: {"ros__parameters": {k: yaml.safe_load(v) for k, v in params.items()}}
+                    for node, params in spec.overrides.items()}
+        with tempfile.NamedTemporaryFile("w", suffix=f"_{spec.name}.yaml", delete=False) as f:
+            yaml.safe_dump(sections, f)
         actions.append(
             Node(
                 package=spec.package,
                 executable=spec.executable,
                 name=None if spec.composed else spec.name,
-                parameters=[str(p) for p in spec.params_files] + [overrides],
+                parameters=[str(p) for p in spec.params_files] + [f.name],
                 output="screen",
                 additional_env={"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"},
             )
@@ -36,5 +46,7 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("bag_dir", default_value="", description="monitor bag directory"),
         DeclareLaunchArgument("pipeline", default_value="composed",
                               description="composed | processes"),
+        DeclareLaunchArgument("clock", default_value="realtime",
+                              description="realtime | lockstep (simulated backends)"),
         OpaqueFunction(function=_nodes),
     ])

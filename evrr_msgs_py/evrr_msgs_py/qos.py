@@ -21,20 +21,14 @@ def _keep_last(depth: int, reliability: ReliabilityPolicy = ReliabilityPolicy.RE
 # keep-last writer overwrites samples a slow reader has not acknowledged, so the writer keeps
 # 10 s of history (measured on 2 cores: with 100, 2 and once 495 of ~2600 samples lost by the
 # recorder at load 6-8; with 1000, 1 of 2869 in CI, the monitor then ~1 s behind the stream).
-# Transient-local: a late-joining reader that asks for it (the lockstep participants, whose
-# clock may start before their endpoints have matched) gets the stream from its first sample;
-# volatile readers (the realtime controller) are served as before.
-STATE_STREAM = _keep_last(10000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATE_STREAM = _keep_last(10000)
 # Commands answering a state: the newest wins, but every one is recorded, so reliable with the
 # same 10 s of history for a recorder that falls behind.
-COMMAND_STREAM = _keep_last(10000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+COMMAND_STREAM = _keep_last(10000)
 # The controller's intake of the state stream: every state in order (take-off is detected on
 # the sample), but a controller more than 100 ms behind drops the oldest instead of answering
 # ever older states the driver would discard anyway.
 STATE_INTAKE = _keep_last(100)
-# The same in lockstep: the clock may start before the controller's reader has matched, so it
-# takes the stream from its first sample (the driver waits for every answer anyway).
-STATE_INTAKE_LOCKSTEP = _keep_last(100, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # The driver's own intake of the command stream: only the newest command counts, so a lagging
 # executor must not hand over stale commands oldest-first (measured, separate processes on a
 # loaded 2-core host: p99 command age 105 ms at depth 100, 5-16 ms at depth 1). Reliable like
@@ -60,3 +54,14 @@ REQUEST = _keep_last(10)
 ACKED_REQUEST = _keep_last(1)
 ACKED_LATCHED = LATCHED_SINGLE
 DIAGNOSTICS = REQUEST
+
+
+def late_joining(profile: QoSProfile) -> QoSProfile:
+    """The profile made transient-local, for the 1 kHz streams on the lockstep clock: the clock
+    may start before a participant's reader has matched the writer, and such a reader then
+    still gets the stream from its first sample (writer and readers both use it; a volatile
+    reader matches it too). Not on real time: a transient-local reader joining a running
+    stream is served 10 s of history first, by reliable repair, and lags for seconds."""
+    return QoSProfile(history=profile.history, depth=profile.depth,
+                      reliability=profile.reliability,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -101,6 +101,15 @@ CLOCK = TopicSpec(
     "simulation time, one message per control period (rosgraph_msgs/Clock)",
 )
 BY_NAME: dict[str, TopicSpec] = {t.name: t for t in ALL_TOPICS}
+# The 1 kHz streams whose writers and participants' readers are transient-local on the lockstep
+# clock (qos.late_joining; stream_qos).
+LOCKSTEP_STREAMS = (MOTOR_STATE.name, CURRENT_COMMAND.name, SIM_TRUTH.name)
+
+
+def stream_qos(spec: TopicSpec, lockstep: bool) -> QoSProfile:
+    """The QoS a node uses for spec on its clock: the contract's, made transient-local on the
+    lockstep clock for the 1 kHz streams."""
+    return qos.late_joining(spec.qos) if lockstep and spec.name in LOCKSTEP_STREAMS else spec.qos
 
 
 def spec(name: str) -> TopicSpec:

@@ -91,10 +91,14 @@ def log_tails(procs: Mapping[str, NodeProcess], lines: int = 15) -> str:
 
 
 # --------------------------------------------------------------------------- observer
-def deep_qos(spec, depth: int = 20000) -> QoSProfile:
-    """The topic's reliability and durability with a history deep enough for a whole run."""
+def deep_qos(spec, depth: int = 20000, lockstep: bool = True) -> QoSProfile:
+    """The topic's reliability and durability (on the lockstep clock: as its participants take
+    it, topics.stream_qos) with a history deep enough for a whole run."""
+    from evrr_msgs_py.topics import stream_qos
+
+    profile = stream_qos(spec, lockstep)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=spec.qos.reliability, durability=spec.qos.durability)
+                      reliability=profile.reliability, durability=profile.durability)
 
 
 def diag_values(probe: TopicProbe, name: str) -> dict[str, str] | None:

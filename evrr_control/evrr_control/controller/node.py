@@ -52,6 +52,7 @@ from evrr_msgs_py.topics import (
     JUMP_PHASE,
     MOTOR_STATE,
     TopicSpec,
+    stream_qos,
 )
 from rclpy.duration import Duration
 
@@ -83,7 +84,9 @@ class JumpControllerNode(EvrrNode):
         cfg = self.machine.config
         log = self.get_logger()
 
-        self._cmd_pub = None if composed else self._publisher(CURRENT_COMMAND)
+        self._cmd_pub = None if composed else self.create_publisher(
+            CURRENT_COMMAND.msg_type, CURRENT_COMMAND.name,
+            stream_qos(CURRENT_COMMAND, self.lockstep))
         self._phase_pub = self._publisher(JUMP_PHASE)
         # Lockstep: one sample of writer history, so every request carries a heartbeat and is
         # acknowledged within a round trip (see qos.ACKED_REQUEST).
@@ -109,7 +112,8 @@ class JumpControllerNode(EvrrNode):
             self._subscribe(DRIVE_STATUS, self._on_drive_status)
             # The contract's intake profile, not the stream's: see qos.STATE_INTAKE.
             self._subscribe(MOTOR_STATE, self._on_motor_state,
-                            qos.STATE_INTAKE_LOCKSTEP if self.lockstep else qos.STATE_INTAKE)
+                            qos.late_joining(qos.STATE_INTAKE) if self.lockstep
+                            else qos.STATE_INTAKE)
         self._subscribe(JUMP_COMMAND, self._on_jump_command)
         # The driver has its own (faster) command watchdog; this one catches a dead state stream.
         self.create_timer(max(0.002, cfg.stale_state_s / 2.0), self._watchdog)

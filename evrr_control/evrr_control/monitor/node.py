@@ -173,7 +173,8 @@ class MonitorNode(EvrrNode):
         for spec in INPUTS:
             self.create_subscription(spec.msg_type, spec.name,
                                      _RawInput(self, spec, handlers[spec.name]),
-                                     recording_qos(spec.qos, depth), raw=True)
+                                     recording_qos(topics.stream_qos(spec, self.lockstep), depth),
+                                     raw=True)
         self.create_timer(float(values["diagnostics_period"]), self._publish_diagnostics)
         self._permits: PermitPublisher | None = None
         if self.lockstep:
@@ -210,7 +211,7 @@ class MonitorNode(EvrrNode):
         others = [t for t in topics.ALL_TOPICS if t.name not in own]
         return BagRecorder(self, writer, others, depth_floor=int(values["subscription_depth"]),
                            message_info=values["executor"] != "events" and not self.lockstep,
-                           now_ns=self._now_ns)
+                           now_ns=self._now_ns, lockstep=self.lockstep)
 
     # -- lockstep -----------------------------------------------------------------------------
     def _update_permit(self) -> None:

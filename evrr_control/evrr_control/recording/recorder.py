@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-from evrr_msgs_py.topics import ALL_TOPICS, TopicSpec
+from evrr_msgs_py.topics import ALL_TOPICS, TopicSpec, stream_qos
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
@@ -124,13 +124,14 @@ class BagRecorder:
     message_info=True takes log/publish times from the middleware's receive/source
     timestamps (needs an executor that supports it: single or multi); otherwise the log time
     is now_ns() at the callback (the system time; simulation time for a lockstep run) and
-    publish time equals it.
+    publish time equals it. lockstep: the 1 kHz streams subscribed transient-local
+    (topics.stream_qos), as their lockstep writers offer them.
     """
 
     def __init__(self, node: Node, writer: McapBagWriter,
                  topics: Iterable[TopicSpec] = ALL_TOPICS,
                  depth_floor: int = DEFAULT_DEPTH_FLOOR, message_info: bool = False,
-                 now_ns: Callable[[], int] = time.time_ns) -> None:
+                 now_ns: Callable[[], int] = time.time_ns, lockstep: bool = False) -> None:
         self.node = node
         self.writer = writer
         self._now_ns = now_ns
@@ -142,8 +143,8 @@ class BagRecorder:
             handler = (_RawTopicWithInfo if message_info else _RawTopic)(self, spec)
             self._topics[spec.name] = handler
             self._subscriptions.append(node.create_subscription(
-                spec.msg_type, spec.name, handler, recording_qos(spec.qos, depth_floor),
-                raw=True))
+                spec.msg_type, spec.name, handler,
+                recording_qos(stream_qos(spec, lockstep), depth_floor), raw=True))
         self._closed: BagSummary | None = None
 
     @property
