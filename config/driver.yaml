@@ -26,7 +26,7 @@ driver_node:
     clock: realtime                 # realtime | lockstep
     lockstep.participants: ['monitor']   # nodes whose permits on /evrr/lockstep the clock waits for; [''] = none
     lockstep.command_source: ''     # the participant answering every state ('' = none: composed)
-    lockstep.timeout_ms: 5000.0     # [1, 3.6e6] ms of wall clock a participant may hold the clock before it is lost (fault, safe stop)
+    lockstep.timeout_ms: 5000.0     # [1000, 3.6e6] ms of wall clock a participant holding the clock may stay silent (or an answer may be missing) before it is lost (fault, safe stop)
     lockstep.real_time_factor: 0.0  # [0, 1000] simulated s per wall s at most; 0 = as fast as the participants allow
 
     # sim backend: the simulated Elmo drive on the model's plant (evrr_drivers.sim.SimElmoConfig)

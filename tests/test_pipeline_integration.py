@@ -485,7 +485,7 @@ def test_monitor_sigkill_leaves_readable_bag(runs: RunCache, name: str) -> None:
     assert tail_ms < 500.0, f"the last readable motor state is {tail_ms:.0f} ms before the kill"
     # The driver went on without its recorder, after a safe stop naming it.
     stops = [s for s in run.drive_status if s.safe_stop]
-    assert stops and "participant 'monitor'" in stops[0].fault, run.drive_status
+    assert stops and "participant 'monitor' holds the clock" in stops[0].fault, run.drive_status
     # analyze --repair makes it whole; then the independent reader opens it.
     proc = subprocess.run([str(VENV_BIN / "analyze"), str(run.bag_dir), "--repair", "--no-plot"],
                           capture_output=True, text=True, timeout=120, cwd=REPO_ROOT)

@@ -142,9 +142,10 @@ DRIVER_PARAM_SPECS: list[ParamSpec] = [
               "command (a separate-process controller); the clock waits for each answer. "
               "'' = none (composed: the controller is stepped inside the cycle)"),
     ParamSpec("lockstep.timeout_ms", 5000.0,
-              "lockstep: a participant holding the clock (or an answer missing) this long in "
-              "wall-clock time is lost: fault, safe stop, the clock goes on without it", "ms",
-              min=1.0, max=3_600_000.0),
+              "lockstep: a participant holding the clock and silent this long (its permits "
+              "repeat every 0.25 s while it lives), or a command source's answer missing this "
+              "long, in wall-clock time: lost, fault, safe stop, the clock goes on without it",
+              "ms", min=1000.0, max=3_600_000.0),
     ParamSpec("lockstep.real_time_factor", 0.0,
               "lockstep: simulation time per wall-clock time at most (0: as fast as the "
               "participants allow)", min=0.0, max=1000.0),

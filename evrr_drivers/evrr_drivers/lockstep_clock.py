@@ -10,9 +10,12 @@ until_ns"; a command source answers every state. The loop thread, per period:
 3. publishes the new time (/clock) and runs one cycle of the driver (exchange, publish).
 
 Before the first period it waits, without a limit, for a permit from every participant (a
-paused start, as Gazebo's). After that, a wait longer than `timeout_ns` of wall clock names the
-participant (or the command source) that held it: the driver faults with that reason and the
-clock goes on without it, exactly as the real-time watchdog stops a silent command stream.
+paused start, as Gazebo's). After that, a participant that holds the clock and has not been
+heard from (its permits repeat every KEEPALIVE_S while it lives) for `timeout_ns` of wall clock,
+or a command source whose answer has not come for `timeout_ns`, is named: the driver faults
+with that reason and the clock goes on without it, exactly as the real-time watchdog stops a
+silent command stream. A participant that holds the clock on purpose and keeps talking (an
+operator deciding, a recorder catching up) is waited for as long as it takes.
 
 Nothing here depends on how fast the machine is: the same participants answering the same
 states give the same run, idle or loaded.
@@ -54,6 +57,7 @@ class LockstepGate:
         self._now = now_ns
         self._cond = threading.Condition()
         self._permits: dict[str, int | None] = dict.fromkeys(participants)
+        self._heard_ns: dict[str, int] = {}  # monotonic time of each one's newest permit
         self.command_source = command_source
         self._answered_ns = -1
         self.lost: list[LostParticipant] = []
@@ -68,6 +72,7 @@ class LockstepGate:
             # The newest permit counts (one writer per participant: delivered in order); one
             # below the time already reached stops the clock where it is.
             self._permits[participant] = until_ns
+            self._heard_ns[participant] = self._now()
             self._cond.notify_all()
             return True
 
@@ -119,7 +124,8 @@ class LockstepGate:
         state stamped answer_for_ns has been answered). Returns the participants lost on the
         way (their wait exceeded the limit): they no longer hold the clock."""
         lost: list[LostParticipant] = []
-        deadline = self._now() + self.timeout_ns
+        answer_deadline = self._now() + self.timeout_ns
+        limit_ms = self.timeout_ns / 1e6
         with self._cond:
             while not stopped():
                 holders = [p for p, until in self._permits.items()
@@ -130,26 +136,28 @@ class LockstepGate:
                 if not holders and not unanswered:
                     break
                 now = self._now()
-                if now < deadline:
-                    self._cond.wait(min((deadline - now) / NS_PER_S, WAIT_SLICE_S))
-                    continue
-                limit_ms = self.timeout_ns / 1e6
-                if unanswered:
-                    lost.append(LostParticipant(source, (
+                new: list[LostParticipant] = []
+                if unanswered and now >= answer_deadline:
+                    new.append(LostParticipant(source, (
                         f"lockstep: no command from '{source}' answering the state at "
                         f"t = {answer_for_ns / NS_PER_S:.3f} s within lockstep.timeout_ms = "
                         f"{limit_ms:g} (wall clock)")))
                     self.command_source = ""
                     self._permits.pop(source, None)
                 for p in holders:
-                    if p not in self._permits:
-                        continue
-                    until = self._permits.pop(p)
-                    lost.append(LostParticipant(p, (
-                        f"lockstep: participant '{p}' held the clock at t = "
-                        f"{(next_ns if until is None else until) / NS_PER_S:.3f} s for longer "
-                        f"than lockstep.timeout_ms = {limit_ms:g} (wall clock)")))
-                self.lost.extend(lost)
+                    silent_ns = now - self._heard_ns.get(p, now)
+                    if p in self._permits and silent_ns >= self.timeout_ns:
+                        until = self._permits.pop(p)
+                        new.append(LostParticipant(p, (
+                            f"lockstep: participant '{p}' holds the clock at t = "
+                            f"{(next_ns if until is None else until) / NS_PER_S:.3f} s and has "
+                            f"sent nothing for lockstep.timeout_ms = {limit_ms:g} (wall "
+                            "clock)")))
+                if new:  # they no longer hold the clock: look again
+                    lost += new
+                    self.lost += new
+                    continue
+                self._cond.wait(WAIT_SLICE_S)
         return lost
 
 

@@ -123,7 +123,8 @@ class JumpControllerNode(EvrrNode):
                                                  self.get_clock().now().nanoseconds))
         if self.lockstep and not composed:
             # Ready: the clock may start; it then waits for our answer to every state.
-            PermitPublisher(self, self.get_name()).forever()
+            self._permits = PermitPublisher(self, self.get_name())
+            self._permits.forever()
         # Last, so the middleware's threads exist; composed, the driver's loop set-up does it.
         # Not in lockstep: nothing there is real time.
         priority = 0 if self.lockstep else int(values["executor_sched_priority"])
