@@ -404,19 +404,15 @@ def _payload_check(a: JumpRun, b: JumpRun) -> list[str]:
                                topic_payloads(b.bag_dir, DETERMINISTIC_TOPICS))
 
 
-def test_lockstep_run_is_the_same_idle_and_loaded(runs: RunCache) -> None:
-    idle, loaded = runs.get("composed"), runs.get("composed_loaded")
-    problems = _payload_check(idle, loaded)
-    print(f"\n[determinism] idle run {idle.wall_s:.1f} s, beside two busy processes "
-          f"{loaded.wall_s:.1f} s of wall clock; differences: {problems or 'none'}")
-    assert not problems, problems
-
-
-def test_composed_and_processes_give_the_same_bag(runs: RunCache) -> None:
-    composed, processes = runs.get("composed"), runs.get("processes")
-    problems = _payload_check(composed, processes)
-    print(f"\n[forms] composed {composed.wall_s:.1f} s, processes {processes.wall_s:.1f} s of "
-          f"wall clock; differences: {problems or 'none'}")
+@pytest.mark.parametrize(("first", "second"), [("composed", "composed_loaded"),
+                                               ("composed", "processes")],
+                         ids=["idle_vs_loaded", "composed_vs_processes"])
+def test_lockstep_runs_give_the_same_bag(runs: RunCache, first: str, second: str) -> None:
+    """Idle and beside two busy processes; composed and as separate processes."""
+    a, b = runs.get(first), runs.get(second)
+    problems = _payload_check(a, b)
+    print(f"\n[determinism] {first} {a.wall_s:.1f} s, {second} {b.wall_s:.1f} s of wall clock; "
+          f"differences: {problems or 'none'}")
     assert not problems, problems
 
 

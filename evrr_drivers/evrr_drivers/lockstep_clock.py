@@ -29,7 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from .loop_stats import LoopStats
-from .rt_loop import RtReport
+from .rt_loop import LoopThread, RtReport
 
 NS_PER_S = 1_000_000_000
 START_LOG_PERIOD_NS = 5 * NS_PER_S  # how often a paused start says whom it waits for
@@ -161,7 +161,7 @@ class LockstepGate:
         return lost
 
 
-class LockstepLoop:
+class LockstepLoop(LoopThread):
     """Runs step(t_ns, t_ns) once per simulated period, in a thread of its own, paced by a
     LockstepGate. The same start()/stop()/running/error surface as rt_loop.PeriodicLoop."""
 
@@ -216,14 +216,6 @@ class LockstepLoop:
         self.gate.wake()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout_s)
-
-    def join(self, timeout_s: float | None = None) -> None:
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
 
     def _stopped(self) -> bool:
         return self._stop

@@ -227,7 +227,21 @@ class _GcGuard:
             gc.enable()
 
 
-class PeriodicLoop:
+class LoopThread:
+    """The thread side every driver loop shares (PeriodicLoop, lockstep_clock.LockstepLoop)."""
+
+    _thread: threading.Thread | None = None
+
+    def join(self, timeout_s: float | None = None) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+
+class PeriodicLoop(LoopThread):
     """Runs step(deadline_ns, wake_ns) every period in a thread of its own.
 
     start() returns once the thread has applied its settings (RtReport); stop() ends the loop
@@ -281,14 +295,6 @@ class PeriodicLoop:
             self._thread.join(timeout_s)
         restore_threads(self._raised)
         self._raised = []
-
-    def join(self, timeout_s: float | None = None) -> None:
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
 
     # -- the loop thread -----------------------------------------------------------------
     def _run(self) -> None:
