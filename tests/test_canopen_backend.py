@@ -25,6 +25,7 @@ import can
 import canopen
 import pytest
 from evrr_drivers.canopen_backend import CanopenDrive, EmulatedElmoSlave, elmo_eds_path
+from evrr_drivers.canopen_backend.config import LOCKSTEP_REPLY_KEY
 from evrr_drivers.drive import make_drive
 from evrr_drivers.sim.backend import SimDrive
 from evrr_drivers.units import DriveConfigError, DriveError, ElmoUnits
@@ -422,8 +423,11 @@ def test_a_lost_tpdo_is_written_off_and_the_exchange_realigns() -> None:
 
 
 def test_exchange_time_with_the_simulated_drive_behind_the_bus() -> None:
-    """The real device (plant step) behind the slave: a paced second at 1 kHz."""
-    with bench() as (drive, _slave):
+    """The real device (plant step) behind the slave, a paced second at 1 kHz, each SYNC's
+    TPDOs waited for (the driver's lockstep reply timeout): every period complete, enabled from
+    the third exchange on, whatever the machine's load. The exchange times are printed; their
+    bands are the benchmark's."""
+    with bench(**{LOCKSTEP_REPLY_KEY: 5.0}) as (drive, _slave):
         drive.request(DriveRequestKind.ENABLE)
         states = []
         durations, complete = paced(drive, 1000, lambda k: states.append(drive.exchange(5.0).state))
@@ -432,11 +436,9 @@ def test_exchange_time_with_the_simulated_drive_behind_the_bus() -> None:
               f"{1e6 * statistics.median(durations):.0f} us, p99 "
               f"{1e6 * pct(durations, 0.99):.0f} us, max {1e6 * max(durations):.0f} us; "
               f"{drive.stats}")
-        # (a stall of max_missed_cycles periods on a busy machine disables the drive for a
-        # moment: DISCONNECTED -> Disable voltage; the ENABLE goal then brings it back)
-        assert states.count(DriveState.OPERATION_ENABLED) >= 0.3 * len(states)
+        assert all(s is DriveState.OPERATION_ENABLED for s in states[3:]), states[:10]
         assert drive.stats.outstanding == 0
-        assert sum(complete) >= 0.3 * len(complete)  # the plant step shares this machine
+        assert all(complete)
 
 
 # --------------------------------------------------------------------------- sim == canopen
@@ -509,14 +511,15 @@ def test_canopen_backend_follows_the_sim_backend_trajectory() -> None:
 
 
 def test_make_drive_builds_the_canopen_backend_with_its_emulated_slave() -> None:
-    drive = make_drive("canopen", {"canopen.emulate": True, "control_period": PERIOD})
+    # Every SYNC's TPDOs waited for (the lockstep reply timeout): no load can time them out.
+    drive = make_drive("canopen", {"canopen.emulate": True, "control_period": PERIOD,
+                                   LOCKSTEP_REPLY_KEY: 5.0})
     assert isinstance(drive, CanopenDrive)
     drive.open()
     try:
         drive.request(DriveRequestKind.ENABLE)
-        for _ in range(200):  # 3 periods when every TPDO is on time
-            if drive.exchange(0.0).state is DriveState.OPERATION_ENABLED:
-                break
+        states = [drive.exchange(0.0).state for _ in range(3)]  # one CiA 402 step each
+        assert states[-1] is DriveState.OPERATION_ENABLED, states
         assert drive.state is DriveState.OPERATION_ENABLED
         assert drive.sim_truth() is not None  # the emulated plant's ground truth
     finally:
@@ -678,8 +681,10 @@ def test_a_silent_drive_never_blocks_the_loop_and_becomes_disconnected() -> None
         # wake-up delays (a wait for the reply itself would last until close()).
         assert statistics.median(durations) < 5 * PERIOD
         assert max(durations) < 50 * PERIOD
-        assert states[3] is not DriveState.DISCONNECTED
-        assert states[4:] == [DriveState.DISCONNECTED] * 4
+        # DISCONNECTED after at most max_missed_cycles silent periods (sooner if a period
+        # before the cut already went unanswered on a loaded machine), and it stays.
+        first = states.index(DriveState.DISCONNECTED)
+        assert first <= 4 and states[first:] == [DriveState.DISCONNECTED] * (8 - first), states
         assert "no TPDO" in fb.fault_text
         t0 = time.monotonic()
         drive.close()

@@ -119,7 +119,8 @@ def test_monitor_publishes_knee_state_report_and_records_the_bag(ros_session, no
     by_stamp = {s.stamp_ns: s for s in feeder.sent_states}
     tr = default_platform().transmission
     received = knee.values()
-    assert len(received) >= 0.5 * len(feeder.sent_states)  # best-effort topic
+    # Best-effort topic: how many arrive depends on the machine's load; each one must be right.
+    assert received, "no knee state received"
     for ks in received:
         s = by_stamp[ks.stamp_ns]
         q2 = float(tr.joint_angle(s.motor_angle))

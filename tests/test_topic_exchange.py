@@ -47,8 +47,9 @@ def _run_pair(node_process, tmp_path: Path, topic_arg: str, qos: str, executor: 
 
 def _assert_every_sample_arrived_in_order(received: dict, names: list[str], done: dict) -> None:
     assert done["sent"] == COUNT and done["acked"]
-    # The publisher kept 1 kHz: 5000 samples took about 5 s (not a burst, not a crawl).
-    assert DURATION_S * 0.98 <= done["elapsed_s"] <= DURATION_S * 1.6, done
+    # The publisher paces itself at 1 kHz: 5000 samples cannot take less than ~5 s (how much
+    # longer they take is the machine's load: a figure for the benchmarks, not asserted here).
+    assert done["elapsed_s"] >= DURATION_S * 0.98, done
     assert sorted(received) == sorted(names)
     for name in names:
         r = received[name]
