@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import math
 import signal
-import struct
 import sys
 import threading
 import time
@@ -23,6 +22,7 @@ from pathlib import Path
 import rclpy
 from evrr_msgs_py.lockstep import LockstepPermit, PermitPublisher
 from evrr_msgs_py.ros_env import RosEnvironmentError, apply_network_defaults
+from evrr_msgs_py.stamps import header_stamp_ns
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -112,9 +112,7 @@ class Operator(Node):
 
     def _on_command(self, data: bytes) -> None:
         self.commands += 1
-        # header.stamp right after the 4-byte CDR encapsulation (JointState: Header first).
-        sec, nanosec = struct.unpack_from("<iI", data, 4)
-        stamp = sec * 1_000_000_000 + nanosec
+        stamp = header_stamp_ns(data)
         if self.commands == 1 or (self.permits is not None and stamp > self._answered_ns):
             with self.changed:
                 self._answered_ns = max(self._answered_ns, stamp)

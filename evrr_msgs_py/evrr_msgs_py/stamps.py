@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import struct
+
 from builtin_interfaces.msg import Time
 
 NS_PER_S = 1_000_000_000
@@ -16,3 +18,11 @@ def time_from_ns(stamp_ns: int) -> Time:
 
 def ns_from_time(stamp: Time) -> int:
     return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def header_stamp_ns(cdr: bytes) -> int:
+    """header.stamp of a message serialized as little-endian CDR whose first field is a
+    std_msgs/Header (JointState, TwistStamped, ...): right after the 4-byte encapsulation.
+    For raw subscriptions that need only the stamp (no message built)."""
+    sec, nanosec = struct.unpack_from("<iI", cdr, 4)
+    return sec * NS_PER_S + nanosec

@@ -70,7 +70,6 @@ import math
 import os
 import platform
 import signal
-import struct
 import sys
 import tempfile
 import threading
@@ -83,6 +82,7 @@ from typing import Any
 import numpy as np
 import yaml
 from evrr_drivers.launcher import STOP_ORDER
+from evrr_msgs_py.stamps import header_stamp_ns
 
 REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
@@ -143,12 +143,6 @@ def system_cpu() -> tuple[float, float]:
 
 
 # --------------------------------------------------------------------------- the probe node
-def _stamp_ns(cdr: bytes) -> int:
-    """header.stamp of a little-endian CDR std_msgs/Header-first message (JointState)."""
-    sec, nsec = struct.unpack_from("<iI", cdr, 4)
-    return sec * 1_000_000_000 + nsec
-
-
 @dataclass
 class DiagSample:
     recv_ns: int
@@ -201,7 +195,7 @@ class Probe:
         append = store.append
 
         def on_raw(data: bytes, info: dict) -> None:  # (bytes, rmw message info)
-            append((_stamp_ns(data), int(info["source_timestamp"]),
+            append((header_stamp_ns(data), int(info["source_timestamp"]),
                     int(info["received_timestamp"])))
         return on_raw
 
@@ -502,7 +496,7 @@ def read_bag_stamps(bag_dir: Path, topic: str) -> np.ndarray:
         try:
             with open(path, "rb") as f:
                 for _, _, message in make_reader(f).iter_messages(topics=[topic]):
-                    stamps.append(_stamp_ns(message.data))
+                    stamps.append(header_stamp_ns(message.data))
         except Exception:  # a bag the monitor could not close: count what was readable
             continue
     return np.sort(np.asarray(stamps, dtype=np.int64))

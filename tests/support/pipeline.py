@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import struct
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 import yaml
 from evrr_drivers.launcher import STOP_ORDER
+from evrr_msgs_py.stamps import header_stamp_ns
 from rclpy.qos import HistoryPolicy, QoSProfile
 
 from evrr_msgs_py import JumpCommand, JumpCommandKind, JumpPhase, PhaseTransition, topics
@@ -126,9 +126,7 @@ class RawProbe:
 
     def _on_data(self, data: bytes) -> None:
         self.received.append((time.monotonic_ns(), data))  # one append: atomic under the GIL
-        # header.stamp right after the 4-byte CDR encapsulation (JointState: Header first).
-        sec, nanosec = struct.unpack_from("<iI", data, 4)
-        self.newest_stamp_ns = max(self.newest_stamp_ns, sec * 1_000_000_000 + nanosec)
+        self.newest_stamp_ns = max(self.newest_stamp_ns, header_stamp_ns(data))
 
     def decoded(self) -> list[tuple[int, Any]]:
         """(monotonic receive time [ns], contract value) per message, in arrival order."""
@@ -227,72 +225,6 @@ class PipelineObserver:
 
     def diag(self, name: str) -> dict[str, str] | None:
         return diag_values(self.probe(topics.DIAGNOSTICS), name)
-
-    def not_ready(self, form: str) -> list[str]:
-        """What is still missing before a command may be sent (empty: ready)."""
-        missing = []
-        if not self.probe(topics.MOTOR_STATE).received:
-            missing.append("no motor state from the driver")
-        if not self.probe(topics.JUMP_PHASE).received:
-            missing.append("no latched phase from the controller")
-        mon = self.diag(MONITOR_DIAG)
-        if mon is None or int(mon.get("samples", "0")) == 0 or int(mon.get("commands", "0")) == 0:
-            missing.append(f"monitor diagnostics show no samples/commands yet ({mon})")
-        if self._cmd_pub.get_subscription_count() < 2:
-            missing.append("jump command not matched by controller and recorder "
-                           f"({self._cmd_pub.get_subscription_count()} subscriptions)")
-        if form == "processes":
-            if not self.probe(topics.CURRENT_COMMAND).received:
-                missing.append("no current command from the controller")
-            drv = self.diag(DRIVER_LOOP_DIAG)
-            got = 0 if drv is None else (int(drv.get("commands_on_time", "0"))
-                                         + int(drv.get("commands_late", "0")))
-            if got == 0:
-                missing.append("the driver has received no command from the controller")
-        return missing
-
-    def wait_ready(self, form: str, procs: Mapping[str, NodeProcess], timeout: float) -> float:
-        """Block until not_ready() is empty; the seconds it took. Raises PipelineError."""
-        t0 = time.monotonic()
-        while True:
-            missing = self.not_ready(form)
-            if not missing:
-                return time.monotonic() - t0
-            dead = [n for n, p in procs.items() if not p.running]
-            if dead or time.monotonic() - t0 > timeout:
-                raise PipelineError(
-                    f"pipeline not ready after {time.monotonic() - t0:.1f} s "
-                    f"(exited: {dead}): {missing}; {self.state()}\n{log_tails(procs)}")
-            time.sleep(0.05)
-
-
-def run_jump(obs: PipelineObserver, procs: Mapping[str, NodeProcess],
-             position_timeout: float = 20.0, jump_timeout: float = 20.0
-             ) -> list[PhaseTransition]:
-    """position -> ready -> start -> done, then the report; returns the transitions up to
-    done (what happens later, e.g. a fault while holding the landed pose, is not the jump).
-    Raises PipelineError."""
-    obs.send(JumpCommandKind.POSITION)
-    if not obs.wait_phase([JumpPhase.READY, JumpPhase.FAULT], position_timeout) \
-            or obs.phase is not JumpPhase.READY:
-        raise PipelineError(f"not positioned: {_phase_text(obs)}; {obs.state()}\n"
-                            f"{log_tails(procs)}")
-    obs.send(JumpCommandKind.START)
-    if not obs.wait_phase([JumpPhase.DONE, JumpPhase.FAULT], jump_timeout) \
-            or obs.phase is not JumpPhase.DONE:
-        raise PipelineError(f"jump did not finish in done: {_phase_text(obs)}; {obs.state()}\n"
-                            f"{log_tails(procs)}")
-    jump = obs.transitions()
-    if not obs.probe(topics.JUMP_REPORT).wait_count(1, 10.0):
-        raise PipelineError(f"no jump report from the monitor; {obs.state()}\n"
-                            f"{log_tails(procs)}")
-    return jump
-
-
-def _phase_text(obs: PipelineObserver) -> str:
-    return "; ".join(f"{t.previous.value}->{t.phase.value} ({t.reason})"
-                     for t in obs.transitions()) or "no phase seen"
-
 
 @contextlib.contextmanager
 def ros_session_on(domain_id: int):
@@ -415,22 +347,6 @@ def payload_differences(a: dict[str, list[bytes]], b: dict[str, list[bytes]]) ->
                      min(len(x), len(y)))
         problems.append(f"{topic}: {len(x)} vs {len(y)} messages, first difference at #{first}")
     return problems
-
-
-def max_gap_cycles(stamps: np.ndarray) -> tuple[float, int]:
-    """(largest stamp gap in control periods, number of gaps over 2 periods)."""
-    if len(stamps) < 2:
-        return float("nan"), 0
-    gaps = np.diff(np.sort(stamps)) / PERIOD_NS
-    return float(gaps.max()), int((gaps > 2.0).sum())
-
-
-def loop_explains_gaps(loop: dict, gaps_over_two: int) -> bool:
-    """Whether the driver loop's own timing (its diagnostics) accounts for the stamp gaps over
-    two cycles seen in a run: a sample is stamped with its cycle's wake time, so every such gap
-    is a wake-up-to-wake-up period over two cycles, which the loop counts (long_periods, since
-    its start). False when the loop reported nothing."""
-    return gaps_over_two <= int(loop.get("long_periods") or 0)
 
 
 # --------------------------------------------------------------------------- the model
