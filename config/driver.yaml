@@ -8,7 +8,7 @@ driver_node:
     backend: sim                    # sim | canopen
     control_rate_hz: 1000           # [100, 2000] Hz; the drive's and the plant's period
     watchdog_ms: 5.0                # [1, 100] ms without a fresh command (stream started, drive enabled) -> zero current, then quick stop
-    iq_limit_a: 92.0                # [0.1, 500] A; commands beyond +-iq_limit_a are clamped, counted and warned (1/s)
+    iq_limit_a: 92.0                # [0.1, model.motor.iq_peak] A; commands beyond +-iq_limit_a are clamped, counted and warned (1/s)
     command_nan_policy: safe_stop   # NaN/inf command: safe_stop | reject (drop, count; previous stays in force)
     command_max_age_cycles: 1       # [1, 63]; 1 = only a command answering the previous cycle's state is applied, older ones are counted late and dropped
     sched_priority: 50              # [0, 99] SCHED_FIFO priority of the loop thread; 0 = don't ask; warns if not permitted

@@ -32,10 +32,11 @@ def ratio_paper(q2: float) -> float:
 
 
 def write_jump_bag(bag: Path, keep: set[str] | None = None, chunk_size: int = 65536,
-                   model_params: bool = True, script: ScriptedJump | None = None):
-    """The scripted jump as a bag; returns the events written."""
-    custom = {}
-    if model_params:
+                   model_params: bool = True, script: ScriptedJump | None = None,
+                   custom: dict[str, str] | None = None):
+    """The scripted jump as a bag (`custom`: custom_data on top); returns the events written."""
+    custom = dict(custom or {})
+    if model_params and "evrr.model_parameters" not in custom:
         custom["evrr.model_parameters"] = json.dumps({s.name: s.default
                                                       for s in MODEL_PARAM_SPECS})
     w = McapBagWriter(bag, chunk_size=chunk_size, custom_data=custom).open()
@@ -244,3 +245,147 @@ def test_several_bags_bad_input(jump_bag, tmp_path, capsys):
     captured = capsys.readouterr()
     assert "junk.mcap" in captured.err and "Comparison of 1 jump\n" in captured.out
     assert len(csv_path.read_text().splitlines()) == 2  # header + the good bag
+
+
+# ------------------------------------------------------------------------------ --repair
+def _files(bag: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(bag.iterdir())}
+
+
+def _custom(tau_peak: float = 18.74) -> dict[str, str]:
+    """A recording's custom_data whose model differs from the presets (K_T doubled)."""
+    model = {s.name: s.default for s in MODEL_PARAM_SPECS}
+    model["model.motor.tau_peak"] = tau_peak
+    return {"evrr.model_parameters": json.dumps(model), "evrr.clock": "lockstep",
+            "evrr.recorded_by": "evrr_control monitor"}
+
+
+def test_repair_keeps_the_custom_data_and_the_original(tmp_path, capsys):
+    """A crashed bag: rewritten with every custom-data record, the original kept; a re-read
+    (also of the .mcap alone) uses the bag's own model; a second repair leaves it alone."""
+    bag = tmp_path / "cut"
+    custom = _custom()
+    write_jump_bag(bag, chunk_size=8192, custom=custom)
+    mcap = bag / "cut_0.mcap"
+    (bag / "metadata.yaml").unlink()
+    cut = mcap.read_bytes()[: mcap.stat().st_size * 6 // 10]
+    mcap.write_bytes(cut)
+    assert main([str(bag), "--no-plot", "--json", str(tmp_path / "before.json")]) \
+        == EXIT_PARTIAL
+    before = json.loads((tmp_path / "before.json").read_text())
+    assert before["model_source"] == "the bag's recorded model parameters"
+    capsys.readouterr()
+
+    assert main([str(bag), "--repair", "--no-plot"]) == EXIT_PARTIAL
+    out = capsys.readouterr().out
+    backup = bag / "cut_0.mcap.truncated"
+    assert f"repaired {bag}: " in out and f"the original is kept as {backup}" in out, out
+    assert backup.read_bytes() == cut  # the original, byte for byte
+    assert scan_mcap(mcap).complete
+    assert scan_mcap(mcap).metadata["evrr"] == custom  # in the file ...
+    import yaml
+
+    doc = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert doc["custom_data"] == custom  # ... and in metadata.yaml
+
+    # Re-read as a directory (rosbags reader) and as the .mcap alone (scan): the bag's model.
+    for path in (bag, mcap):
+        js = tmp_path / f"{path.name}.json"
+        assert main([str(path), "--no-plot", "--json", str(js)]) == EXIT_PARTIAL
+        after = json.loads(js.read_text())
+        assert after["model_source"] == "the bag's recorded model parameters", path
+        assert after["report"]["peak_joint_torque_nm"] == pytest.approx(
+            before["report"]["peak_joint_torque_nm"], rel=1e-12)
+    capsys.readouterr()
+
+    # A second repair, of the directory or of the .mcap inside it: intact, nothing touched.
+    files = _files(bag)
+    for path in (bag, mcap):
+        assert main([str(path), "--repair", "--no-plot"]) == EXIT_PARTIAL
+        out = capsys.readouterr().out
+        assert f"intact: {bag} " in out and "nothing to repair, left as it is" in out, out
+        assert _files(bag) == files
+
+
+def test_repair_leaves_an_intact_bag_alone(jump_bag, tmp_path, capsys):
+    src, _ = jump_bag
+    bag = tmp_path / "bag"
+    shutil.copytree(src, bag)
+    files = _files(bag)
+    for path in (bag, bag / "bag_0.mcap"):
+        assert main([str(path), "--repair", "--no-plot"]) == EXIT_OK
+        out = capsys.readouterr().out
+        assert f"intact: {bag} (bag_0.mcap complete, metadata.yaml matches it" in out, out
+        assert "repaired" not in out
+        assert _files(bag) == files  # not rewritten, no backup needed
+
+
+def test_repair_of_a_complete_mcap_writes_only_its_metadata(tmp_path, capsys):
+    bag = tmp_path / "bag"
+    custom = _custom()
+    write_jump_bag(bag, custom=custom)
+    mcap_bytes = (bag / "bag_0.mcap").read_bytes()
+    meta = bag / "metadata.yaml"
+    stale = meta.read_text().replace("message_count:", "message_count: 1\n  was:", 1)
+    meta.write_text(stale)  # a metadata.yaml that does not describe the file
+    assert main([str(bag), "--repair", "--no-plot"]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert "metadata.yaml counts 1 messages, bag_0.mcap holds" in out, out
+    assert f"bag_0.mcap untouched; the previous metadata.yaml is kept as {meta}.bak" in out
+    assert (bag / "bag_0.mcap").read_bytes() == mcap_bytes
+    assert (bag / "metadata.yaml.bak").read_text() == stale
+    import yaml
+
+    doc = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+    assert doc["custom_data"] == custom
+    meta.unlink()  # as after a crash between the footer and metadata.yaml
+    assert main([str(bag), "--repair", "--no-plot"]) == EXIT_OK
+    assert "metadata.yaml missing; wrote metadata.yaml" in capsys.readouterr().out
+    assert (bag / "bag_0.mcap").read_bytes() == mcap_bytes
+    assert main([str(bag), "--repair", "--no-plot"]) == EXIT_OK
+    assert "intact: " in capsys.readouterr().out
+
+
+def test_repair_refuses_what_is_not_one_bag(jump_bag, tmp_path, capsys):
+    src, _ = jump_bag
+    expected = "expected a bag directory holding one .mcap file, or the .mcap file inside one"
+    two = tmp_path / "two"
+    two.mkdir()
+    shutil.copy(src / "bag_0.mcap", two / "a.mcap")
+    shutil.copy(src / "bag_0.mcap", two / "b.mcap")
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "notes.txt").write_text("x")
+    cases = [(two / "a.mcap", f"{two}: 2 .mcap files (a.mcap, b.mcap); {expected}"),
+             (two, f"{two}: 2 .mcap files"),
+             (tmp_path / "empty", f"{tmp_path / 'empty'}: no .mcap file to repair ({expected})"),
+             (tmp_path / "notes.txt", f"{tmp_path / 'notes.txt'}: not a directory or an .mcap "
+                                      f"file ({expected})"),
+             (tmp_path / "missing", f"{tmp_path / 'missing'}: no such file or directory")]
+    for path, message in cases:
+        assert main([str(path), "--repair", "--no-plot"]) == EXIT_BAD_INPUT, path
+        err = capsys.readouterr().err
+        assert f"error: --repair: {message}" in err, err
+    assert sorted(p.name for p in two.iterdir()) == ["a.mcap", "b.mcap"]  # nothing written
+
+
+def test_a_bag_with_two_sources_on_the_motor_state_is_flagged(tmp_path, capsys):
+    """Two pipelines on one domain: a second driver's states (its own, earlier stamps)
+    interleaved with the first's in the recording; analyze says so."""
+    bag = tmp_path / "mixed"
+    w = McapBagWriter(bag, custom_data={}).open()
+    spec = topics.MOTOR_STATE
+    w.add_topic(BagTopic.from_msg_type(spec.name, spec.msg_type, [spec.qos]))
+    for i in range(200):  # driver A from t = 10 s, driver B from t = 3 s, both at 1 kHz
+        for epoch in (10_000_000_000, 3_000_000_000):
+            stamp = epoch + i * 1_000_000
+            w.write(spec.name, serialize_for_bag(MotorState(stamp, 0.1, 0.0, 0.0).to_msg()),
+                    10_000_000_000 + i * 1_000_000)
+    w.close()
+    main([str(bag), "--no-plot"])
+    out = capsys.readouterr().out
+    assert "two sources on /evrr/motor_state? 200 stamp(s) do not advance" in out, out
+
+    single = tmp_path / "single"
+    write_jump_bag(single)
+    main([str(single), "--no-plot"])
+    assert "two sources" not in capsys.readouterr().out

@@ -101,6 +101,21 @@ def test_iq_peak_above_the_drive_limit():
     assert "'iq_peak'" in text and "'positioning_iq_max'" in text
 
 
+def test_a_cross_field_refusal_gives_its_reason_on_the_first_line():
+    """One problem: the reason on the message's only line (a log reader or a launcher that
+    shows first lines still sees why); several: a count, then one line each."""
+    text = rejected({"iq_peak": 150.0})
+    assert "\n" not in text, text
+    assert text.startswith("jump_controller: invalid jump controller parameter: 'iq_peak' "
+                           "(150 A) must not exceed the drive's current limit 'iq_limit_a' "
+                           "(92 A)"), text
+    text = rejected({"iq_peak": 150.0, "q2_flight": -0.01})
+    first, *rest = text.splitlines()
+    assert first.endswith("invalid jump controller parameters (3 problems):"), text
+    assert len(rest) == 3 and all(line.startswith("  - ") for line in rest), text
+    assert any("'iq_peak' (150 A)" in line for line in rest), text
+
+
 def test_angles_outside_the_joint_range_and_hard_stops():
     text = rejected({"q2_flight": -0.01})
     assert "'q2_flight'" in text and "'q2_limit_max'" in text

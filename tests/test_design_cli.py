@@ -139,3 +139,106 @@ def test_mechanism_explorer_rejects_bad_input(tmp_path, capsys, argv, needle):
     assert code == 2
     assert needle in capsys.readouterr().err
     assert not (tmp_path / "exp").exists()
+
+
+def test_mechanism_explorer_defaults_are_the_platforms_mechanism(tmp_path, capsys):
+    """Without options the base curve is the platform's EVRR-K (config/platform_1dof.yaml:
+    r = 47 mm, S0 = 259 mm, Q = 10 mm), taken from the model's preset, not a literal."""
+    from evrr_control.model.params import platform_mechanism
+
+    out = tmp_path / "exp"
+    assert explorer_cli.main(["--out-dir", str(out), "--no-plot"]) == 0
+    doc = json.loads((out / "mechanism_explorer.json").read_text())
+    base = next(iter(doc["groups"].values()))[0]
+    plat = platform_mechanism()
+    assert base["S0_mm"] == pytest.approx(plat.S0 * 1e3) == pytest.approx(259.0)
+    assert base["r_mm"] == pytest.approx(plat.r * 1e3)
+    assert doc["lead_mm"] == pytest.approx(plat.Q * 1e3)
+    assert "S0=259 mm" in capsys.readouterr().out
+    platform_file = yaml.safe_load((STUDY.parent / "platform_1dof.yaml").read_text())
+    assert platform_file["/**"]["ros__parameters"]["model.ball_screw.S0"] == plat.S0
+
+
+# ------------------------------------------------------------------------------ work limits
+FINE_R = {"r_mm": {"min": 25.0, "max": 75.0, "step": 0.5}}
+
+
+@pytest.mark.parametrize(("changes", "argv", "needle"), [
+    ({"simulation": {"dt_s": 1e-9}}, [],
+     "invalid simulation.dt_s = 1e-09: allowed in [1e-05, 0.01] s"),
+    ({"simulation": {"dt_s": 0.05}}, [],
+     "invalid simulation.dt_s = 0.05: allowed in [1e-05, 0.01] s"),
+    # A dt_s allowed alone, on a grid allowed alone: together ~6.6e9 design-steps.
+    ({"simulation": {"dt_s": 1e-5}, "evrr": FINE_R}, [],
+     "invalid simulation.dt_s = 1e-05: allowed >= 1.65e-05 s for this grid: 65919 grid "
+     "designs x 100000 time steps (simulation.t_max_s / simulation.dt_s) = 6.59e+09 "
+     "design-steps, over the limit of 4e+09"),
+    ({"simulation": {"dt_s": 2e-5}}, ["--resolution", "r_mm=0.25"],
+     "invalid simulation.dt_s = 2e-05: allowed >= 3.28e-05 s for this grid"),
+    ({"simulation": {"dt_s": 1e-5}, "refine": {"enabled": True, "max_evaluations": 10000}}, [],
+     "invalid refine.max_evaluations = 10000: allowed an integer in [1, 333] with "
+     "simulation.dt_s = 1e-05 s: 10000 evaluations x 2 types x 3 initial angles x 100000 time "
+     "steps = 6e+09, over the limit of 2e+08 refinement time steps"),
+])
+def test_optimize_refuses_more_work_than_its_limits_before_simulating(
+        tmp_path, capsys, monkeypatch, changes, argv, needle):
+    def must_not_run(*_a, **_k):
+        raise AssertionError("the study ran: its work was not checked first")
+
+    monkeypatch.setattr(optimize_cli, "run_study", must_not_run)
+    study = write_study(tmp_path, **changes)
+    out = tmp_path / "out"
+    code = optimize_cli.main(["--study", str(study), "--out-dir", str(out), *argv])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert f"optimize: error: {study}: {needle}" in err, err
+    assert not out.exists()
+
+
+def test_the_refinement_limit_does_not_apply_without_refinement(tmp_path):
+    from evrr_control.design.study import check_work, load_study
+
+    study = load_study(write_study(tmp_path, simulation={"dt_s": 1e-5},
+                                   refine={"enabled": True, "max_evaluations": 10000}))
+    check_work(study, refine=False)  # --no-refine: only the grid counts
+    with pytest.raises(optimize_cli.StudyError, match=r"refine\.max_evaluations"):
+        check_work(study, refine=True)
+
+
+def test_progress_lines_give_an_eta_on_stderr():
+    import io
+
+    from evrr_control.design.optimize import Progress, format_duration
+
+    ticks = iter([100.0, 110.0, 130.0, 400.0])
+    buf = io.StringIO()
+    bar = Progress("EVRR-K grid", 100, "designs", stream=buf, clock=lambda: next(ticks))
+    bar.update(25)
+    bar.update(25)
+    bar.update(50)
+    bar.close()
+    assert buf.getvalue().splitlines() == [
+        "optimize: EVRR-K grid: 0/100 designs, ETA after the first update",
+        "optimize: EVRR-K grid: 25/100 designs (25 %), 10.0 s elapsed, ETA 30.0 s",
+        "optimize: EVRR-K grid: 50/100 designs (50 %), 30.0 s elapsed, ETA 30.0 s",
+        "optimize: EVRR-K grid: 100/100 designs (100 %), 5 min 00 s elapsed, ETA 0.0 s",
+    ]
+    assert format_duration(7500.0) == "2 h 05 min" and format_duration(math.inf) == "?"
+    silent = io.StringIO()
+    Progress("x", 10, "designs", stream=silent, enabled=False).update(10)
+    assert silent.getvalue() == ""
+
+
+def test_optimize_shows_progress_on_stderr_and_keeps_stdout_clean(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert optimize_cli.main(["--study", str(STUDY), "--out-dir", str(out), "--no-plots",
+                              *COARSE]) == 0
+    captured = capsys.readouterr()
+    progress = [ln for ln in captured.err.splitlines() if ln.startswith("optimize: ")]
+    for phase in ("EVRR-K grid (up to 2000 time steps each)",
+                  "FRR-K grid (up to 2000 time steps each)", "refinement"):
+        assert any(ln.startswith(f"optimize: {phase}: ")
+                   and " elapsed, ETA " in ln for ln in progress), (phase, progress)
+    assert "ETA" not in captured.out and "optimize:" not in captured.out
+    assert captured.out.startswith("Design study 'fullscale'")
+    assert f"JSON: {out / 'design_fullscale.json'}" in captured.out

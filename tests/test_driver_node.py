@@ -404,6 +404,24 @@ def test_driver_yaml_matches_the_parameter_table_exactly():
             else value == specs[name].default, name
 
 
+def test_the_current_limit_is_bounded_by_the_motor_models_peak_current():
+    """iq_limit_a may not exceed model.motor.iq_peak (92 A on the platform): the bound is the
+    model's value, named in the table and in the refusal, and follows a different motor."""
+    values = {s.name: s.default for s in ALL_PARAM_SPECS}
+    assert DriverConfig.from_values(values | {"iq_limit_a": 92.0}).iq_limit_a == 92.0
+    with pytest.raises(ParameterConfigError) as info:
+        DriverConfig.from_values(values | {"iq_limit_a": 150.0})
+    assert str(info.value) == (
+        "node 'driver_node': parameter 'iq_limit_a' = 150 A is outside [0.1, 92] A: at most "
+        "the motor's peak current 'model.motor.iq_peak' = 92 A (config/platform_1dof.yaml)")
+    bigger = values | {"model.motor.iq_peak": 120.0, "iq_limit_a": 110.0}
+    assert DriverConfig.from_values(bigger).iq_limit_a == 110.0
+    with pytest.raises(ParameterConfigError, match=r"\[0.1, 120\] A"):
+        DriverConfig.from_values(bigger | {"iq_limit_a": 121.0})
+    spec = next(s for s in NODE_PARAM_SPECS if s.name == "iq_limit_a")
+    assert spec.allowed_text() == "[0.1, model.motor.iq_peak] A"
+
+
 # =============================================================================================
 # Topic level: the node as a process
 # =============================================================================================
@@ -1111,13 +1129,16 @@ BAD_CONFIGS = [
     ({"watchdog_ms": 0.5}, "watchdog_ms"),
     ({"control_rate_hz": 100, "watchdog_ms": 5.0}, "watchdog_ms"),
     ({"iq_limit_a": 1000.0}, "iq_limit_a"),
+    ({"iq_limit_a": 150.0}, "parameter 'iq_limit_a' = 150 A is outside [0.1, 92] A: at most "
+                            "the motor's peak current 'model.motor.iq_peak' = 92 A"),
     ({"cpu_affinity": [-3]}, "cpu_affinity"),
     ({"sched_priority": 30, "executor_sched_priority": 40}, "must be below sched_priority (30)"),
     ({"no_such_parameter": 1}, "no_such_parameter"),
     ({"sim.q2_0": 0.5}, "sim.q2_0"),
     ({"executor": "multi"}, "executor"),
-    ({"backend": "canopen", "canopen.emulate": True, "iq_limit_a": 100.0},
-     "refused 0x6073 max current = 3333"),
+    # Within the motor's peak but above the drive's own (80 A): the drive refuses 0x6073.
+    ({"backend": "canopen", "canopen.emulate": True, "sim.peak_current": 80.0,
+      "iq_limit_a": 90.0}, "refused 0x6073 max current = 3000"),
     ({"backend": "canopen", "canopen.interface": "virtual", "canopen.channel": "evrr-nobody",
       "canopen.sdo_timeout_s": 0.05}, "did not come up"),
     # The lockstep clock drives simulated hardware only: refused before anything is enabled.

@@ -228,3 +228,44 @@ def test_bad_parameters_stop_the_monitor_with_a_clear_error(node_process, tmp_pa
                         name="monitor_exec")
     assert proc.wait(timeout=30) == 2
     assert "executor" in proc.output()
+
+
+def test_lockstep_permit_waits_for_both_driver_streams(ros_session, node_process, tmp_path):
+    """On the lockstep clock the monitor's permit is how far it has recorded the driver's
+    streams: with the ground truth behind the motor state, the truth decides. (The end of a
+    lockstep run waits for this permit; a permit on the motor state alone once stopped a run
+    with its last 94 truth samples unrecorded.)"""
+    lead_ns = 500_000_000
+    proc = node_process(monitor_argv(tmp_path, bag_dir=str(tmp_path / "bag"), use_sim_time=True,
+                                     lockstep_lead_ms=lead_ns / 1e6), name="monitor")
+    node = ros_session.create_node("lockstep_feeder")
+    permits = TopicProbe(node, topics.LOCKSTEP)
+    pubs = {s.name: node.create_publisher(s.msg_type, s.name, topics.stream_qos(s, True))
+            for s in (topics.MOTOR_STATE, topics.SIM_TRUTH)}
+    script = list(scripted_jump(with_truth=True))
+    states = [e.msg for e in script if e.spec is topics.MOTOR_STATE][:200]
+    truths = [e.msg for e in script if e.spec is topics.SIM_TRUTH][:300]
+    assert len(states) == 200 and len(truths) == 300
+    stamp = [MotorState.from_msg(m).stamp_ns for m in states]
+
+    def newest_permit() -> int:
+        mine = [p.until_ns for p in permits.values() if p.participant == "monitor"]
+        return mine[-1] if mine else -1
+
+    assert wait_until(lambda: newest_permit() >= 0 and all(
+        p.get_subscription_count() >= 1 for p in pubs.values()), 30.0), proc.output()
+    assert newest_permit() == lead_ns  # nothing recorded yet: the lead itself
+    for m in states:
+        pubs[topics.MOTOR_STATE.name].publish(m)
+    for m in truths[:121]:
+        pubs[topics.SIM_TRUTH.name].publish(m)
+    # States recorded to #199, truth to #120: the permit settles on the truth. (Permits on the
+    # motor state alone come every 50 states: #49, #99, ... never #120.)
+    assert wait_until(lambda: newest_permit() == stamp[120] + lead_ns, 30.0), \
+        (newest_permit(), proc.output())
+    for m in truths[121:]:
+        pubs[topics.SIM_TRUTH.name].publish(m)
+    # The truth ahead now: the motor state decides.
+    assert wait_until(lambda: newest_permit() == stamp[199] + lead_ns, 30.0), \
+        (newest_permit(), proc.output())
+    assert proc.stop(signal.SIGINT, timeout=20) == 0, proc.output()

@@ -12,6 +12,8 @@ The precedence rule, established by experiment on rclpy 7.1.6 / rcl 9.2.8 (it is
       key; within one key the later assignment on the command line wins. So `-p` after a file
       beats that file's /** value, but not a node section that came after the /** key, and
       `-p` before a file loses to it.
+  R3  (ours, evrr_msgs_py.overrides) A `-p` that loses so, or whose value the node did not get,
+      is refused: exit 2 naming the -p, the source that won and the form that works.
 Practical consequence: keep /** and node-section parameters disjoint and give command-line
 overrides of node-section parameters as `-p <node>:<name>:=value` after the files.
 """
@@ -74,12 +76,9 @@ PRECEDENCE = [
      ("default", "default", "file_node")),
     ("R1 'name' and '/name' are separate keys", [PLAIN_THEN_SLASH], [], [],
      ("slash", "default", "default")),
-    ("R2 -p after file: beats /**, not the later node section", [WILD_THEN_NODE], [],
-     ["a:=cli", "b:=cli"], ("node", "cli", "node")),
+    ("R2 -p after file: beats /**", [WILD_THEN_NODE], [], ["b:=cli"], ("node", "cli", "node")),
     ("R2 -p after file whose node section came first: beats all", [NODE_THEN_WILD], [],
      ["a:=cli", "c:=cli"], ("cli", "wild", "cli")),
-    ("R2 -p before the file loses to it", [WILD_THEN_NODE], ["b:=cli"], [],
-     ("node", "wild", "node")),
     ("R2 node-qualified -p after the file beats its node section", [WILD_THEN_NODE], [],
      [f"{NODE_NAME}:a:=cli"], ("cli", "wild", "node")),
 ]
@@ -104,6 +103,27 @@ def test_params_files_and_overrides_follow_rclpy_precedence(node_process, tmp_pa
         # Parameters nobody set keep the table's defaults.
         assert values["rate_hz"] == SPEC["rate_hz"].default
     assert not failures, "\n".join(failures)
+
+
+# R3: (case, files, -p before, -p after, words of the refusal)
+LOST = [
+    ("R2 a bare -p after the file loses to its later node section", [WILD_THEN_NODE], [],
+     ["a:=cli", "b:=cli"], ["-p a:=cli is overridden by a = 'node' from the 'param_node' "
+                            "section of", "use -p param_node:a:=cli"]),
+    ("R2 -p before the file loses to it", [WILD_THEN_NODE], ["b:=cli"], [],
+     ["-p b:=cli is overridden by b = 'wild' from the '/**' section of", "given after it"]),
+]
+
+
+@pytest.mark.parametrize("case", [c[0] for c in LOST])
+def test_an_override_lost_to_precedence_is_refused(case, node_process, tmp_path) -> None:
+    _, files, before, after, words = next(c for c in LOST if c[0] == case)
+    args = [a for p in before for a in ("-p", p)]
+    for j, sections in enumerate(files):
+        args += ["--params-file", str(write_params(tmp_path / f"lost{j}.yaml", sections))]
+    args += [a for p in after for a in ("-p", p)]
+    proc = node_process(node_argv(*args), name="lost")
+    _assert_rejected(proc, words, before_init=False)
 
 
 def test_yaml_int_for_a_float_parameter_is_accepted(node_process, tmp_path) -> None:

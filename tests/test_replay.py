@@ -122,3 +122,66 @@ def test_replay_bad_input(tmp_path, capsys):
     assert "not in the bag" in capsys.readouterr().err
     assert replay_main([str(bag), "--rate", "0"]) == EXIT_BAD_INPUT
     assert "--rate" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option", ["--topics", "--exclude"])
+def test_replay_refuses_an_unknown_topic_in_topics_and_exclude_alike(option, tmp_path, capsys,
+                                                                     monkeypatch):
+    """A misspelt --exclude is refused like a misspelt --topics (exit 2, the option and the
+    bag's topics named), before any ROS node exists."""
+    import evrr_msgs_py.runtime as runtime
+
+    started: list[object] = []
+    monkeypatch.setattr(runtime, "run_node", lambda *a, **k: started.append(a) or 0)
+    bag = tmp_path / "b"
+    make_bag(bag, ScriptedJump(max_s=0.05), {topics.MOTOR_STATE.name, topics.JUMP_PHASE.name})
+    code = replay_main([str(bag), option, "/evrr/motor_stat", "--delay", "0", "--linger", "0"])
+    err = capsys.readouterr().err
+    assert code == EXIT_BAD_INPUT, err
+    assert (f"error: {option}: topic(s) /evrr/motor_stat not in the bag; it holds: "
+            f"{topics.JUMP_PHASE.name}, {topics.MOTOR_STATE.name}") in err, err
+    assert not started  # nothing was replayed
+
+
+def test_replay_leaves_command_topics_out_unless_asked(tmp_path, capsys):
+    bag = tmp_path / "b"
+    make_bag(bag, ScriptedJump(max_s=0.05), {topics.MOTOR_STATE.name,
+                                             topics.CURRENT_COMMAND.name})
+    # Named in --topics without --commands: refused before any ROS set-up.
+    assert replay_main([str(bag), "--topics", topics.CURRENT_COMMAND.name]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "command topics move a drive; add --commands" in err, err
+
+
+def test_replay_without_commands_publishes_no_command_topic(ros_session, node_process,
+                                                            tmp_path):
+    bag = tmp_path / "bag"
+    make_bag(bag, ScriptedJump(max_s=0.3), {topics.MOTOR_STATE.name,
+                                            topics.CURRENT_COMMAND.name})
+    node = ros_session.create_node("command_watch")
+    states = RawCollector(node, topics.MOTOR_STATE)
+    commands = RawCollector(node, topics.CURRENT_COMMAND)
+    replay = node_process([str(REPLAY), str(bag), "--wait-for-subscribers", "1", "--delay",
+                           "0.3"], name="replay")
+    assert replay.wait(timeout=60) == 0, replay.output()
+    assert "note: command topics not replayed: /evrr/current_command" in replay.output()
+    assert states.snapshot(), replay.output()  # the rest was replayed
+    assert not commands.snapshot()
+
+
+def test_replay_refuses_commands_onto_a_live_driver(node_process, tmp_path):
+    bag = tmp_path / "bag"
+    make_bag(bag, ScriptedJump(max_s=0.3), {topics.MOTOR_STATE.name,
+                                            topics.CURRENT_COMMAND.name})
+    driver = node_process([str(REPLAY.parent / "driver_node"), "--ros-args", "--params-file",
+                           str(REPO / "config" / "platform_1dof.yaml"), "--params-file",
+                           str(REPO / "config" / "driver.yaml")], name="driver")
+    assert driver.wait_for_output("loop running", 30), driver.output()
+    replay = node_process([str(REPLAY), str(bag), "--commands", "--topics",
+                           topics.CURRENT_COMMAND.name, "--wait-for-subscribers", "1",
+                           "--delay", "0.5"], name="replay")
+    assert replay.wait(timeout=60) == EXIT_BAD_INPUT, replay.output()
+    assert "a driver is live on this ROS domain" in replay.output()
+    assert "published 0 of" in replay.output()
+    assert "another publisher" not in driver.output()  # nothing reached it
+    assert driver.stop() == 0

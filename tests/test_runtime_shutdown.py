@@ -1,5 +1,6 @@
 """evrr_msgs_py.runtime.shutdown_rclpy: a process whose rclpy shutdown blocks (seen with the
-experimental EventsExecutor on a loaded host) still ends, with its own exit code."""
+experimental EventsExecutor on a loaded host) still ends, with its own exit code. And the node
+executables' -h/--help (evrr_msgs_py.node_help): usage and parameters, exit 0, no ROS."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ import sys
 import textwrap
 import time
 
-from tests.support.ros_processes import REPO_ROOT, ros_env
+import pytest
+
+from tests.support.ros_processes import REPO_ROOT, VENV_BIN, ros_env
 
 PROGRAM = textwrap.dedent("""
     import threading, rclpy
@@ -43,3 +46,48 @@ def test_a_normal_shutdown_returns(ros_domain: int) -> None:
     code, out, elapsed = _run("rclpy.executors.SingleThreadedExecutor()", ros_domain)
     assert code == 0 and "returned" in out and "did not finish" not in out, out
     assert elapsed < 30.0, elapsed
+
+
+# executable -> (its main, a parameter of its own its help must list)
+NODE_EXECUTABLES = {
+    "driver_node": ("evrr_drivers.driver_node", "iq_limit_a"),
+    "jump_pipeline": ("evrr_drivers.composed", "q2_takeoff_detect"),
+    "jump_controller": ("evrr_control.controller.node", "q2_takeoff_detect"),
+    "monitor": ("evrr_control.monitor.node", "bag_dir"),
+}
+
+
+def _check_help(exe: str, text: str) -> None:
+    own_param = NODE_EXECUTABLES[exe][1]
+    assert text.startswith(f"usage: {exe} [-h]"), text[:500]
+    assert f"\n  {own_param} (" in text, text  # its own table, one row each
+    assert "config/platform_1dof.yaml" in text and "'model.*' parameters" in text, text
+    assert "exit codes: 0 stopped cleanly" in text and "2 bad configuration" in text, text
+
+
+@pytest.mark.parametrize("flag", ["--help", "-h", "--ros-args --help"])
+@pytest.mark.parametrize("exe", sorted(NODE_EXECUTABLES))
+def test_node_help_prints_usage_and_parameters_without_starting_ros(exe, flag, monkeypatch,
+                                                                    capsys) -> None:
+    import importlib
+
+    import rclpy
+
+    def no_ros(*_args, **_kwargs):
+        raise AssertionError("--help initialised ROS")
+
+    monkeypatch.setattr(rclpy, "init", no_ros)
+    main = importlib.import_module(NODE_EXECUTABLES[exe][0]).main
+    assert main([exe, *flag.split()]) == 0
+    _check_help(exe, capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("exe", sorted(NODE_EXECUTABLES))
+def test_installed_node_executables_answer_help_and_exit_0(exe, ros_domain: int) -> None:
+    # Before: the node ignored --help and ran until stopped (the timeout then fails the test).
+    proc = subprocess.run([str(VENV_BIN / exe), "--help"], cwd=REPO_ROOT,
+                          env=ros_env(ros_domain, EVRR_EXIT_WITH_PARENT="1"),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    _check_help(exe, proc.stdout)
+    assert proc.stderr == "", proc.stderr  # no node log lines: nothing started

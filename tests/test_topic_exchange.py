@@ -160,16 +160,25 @@ def test_raw_received_bytes_decode_in_rosbags_exactly(ros_session) -> None:
         assert decode(spec, msg) == decode(spec, sample_msg(spec, 7)), spec.name
 
 
-def test_domain_allocator_never_repeats_and_stays_in_range() -> None:
+def test_domain_allocator_stays_in_range_and_skips_what_others_lease() -> None:
+    from evrr_msgs_py.domain_lease import try_lease
+
     from tests.support.ros_processes import DomainAllocator
 
-    alloc = DomainAllocator(230, 3)
-    assert [alloc.allocate() for _ in range(3)] == [230, 231, 232]
-    with pytest.raises(RuntimeError, match="all 3 test ROS domain ids"):
-        alloc.allocate()
+    alloc = DomainAllocator(190, 3)
+    other = try_lease(191)  # as another test run or an evrr_jump job would hold it
+    assert other is not None
+    try:
+        # Round robin over the range, 191 skipped; an id repeats only after a full round.
+        assert [alloc.allocate() for _ in range(4)] == [190, 192, 190, 192]
+        assert DomainAllocator(191, 1)._next == 0
+        with pytest.raises(RuntimeError, match="all 1 test ROS domain ids from 191"):
+            DomainAllocator(191, 1).allocate()
+    finally:
+        other.release()
     with pytest.raises(ValueError, match=r"0\.\.232"):
         DomainAllocator(230, 4)
-    assert DomainAllocator.from_env({"EVRR_TEST_DOMAIN_BASE": "60"}).count == 232 - 60 + 1
+    assert DomainAllocator.from_env({"EVRR_TEST_DOMAIN_BASE": "60"}).count == 199 - 60 + 1
 
 
 def test_a_probe_reports_a_message_that_breaks_the_contract(ros_session) -> None:

@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from evrr_msgs_py.node_help import ParamSection
 from evrr_msgs_py.params import ParameterConfigError, ParamSpec
 
 from .model.errors import ModelParameterError
@@ -152,3 +153,21 @@ def build_platform(values: Mapping[str, Any]) -> Platform:
 
 def default_platform() -> Platform:
     return build_platform({s.name: s.default for s in MODEL_PARAM_SPECS})
+
+
+def _model_groups() -> list[str]:
+    """'model.mechanism', 'model.leg.*', ... in table order."""
+    groups = [s.name if s.name.count(".") == 1 else s.name.rsplit(".", 1)[0] + ".*"
+              for s in MODEL_PARAM_SPECS]
+    return list(dict.fromkeys(groups))
+
+
+def model_help_section() -> ParamSection:
+    """The shared model table in a node's --help: named with where it is set and documented
+    (listing all its rows in every node's help would bury the node's own)."""
+    return ParamSection(
+        f"The shared knee model: {len(MODEL_PARAM_SPECS)} '{PREFIX}.*' parameters "
+        f"({', '.join(_model_groups())}), set for "
+        "every node under '/**' in config/platform_1dof.yaml; their table is the README's "
+        "\"Shared knee model\" under \"Parameters\".",
+        MODEL_PARAM_SPECS, listed=False)

@@ -78,6 +78,32 @@ def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, str]]:
     return extra
 
 
+def node_param_tables() -> dict[str, list]:
+    """The parameter table of each node --set may address (imported here: the node modules
+    pull in rclpy and the model)."""
+    from evrr_control.monitor import node as monitor
+
+    from evrr_control import controller
+
+    from . import driver_node
+
+    return {"driver_node": driver_node.ALL_PARAM_SPECS,
+            "jump_controller": controller.ALL_PARAM_SPECS, "monitor": monitor.PARAM_SPECS}
+
+
+def check_overrides(extra: dict[str, dict[str, str]]) -> None:
+    """--set values against the node's own table, typed as rcl will type them, before any
+    process starts: a wrong type, an unknown name or a value out of range is a
+    ParameterConfigError (a ValueError) naming the node, the --set, the value and what the
+    parameter must be. (rcl would keep a file's value of another type without a word.)"""
+    from evrr_msgs_py.overrides import check_override_text
+
+    tables = node_param_tables()
+    for node, params in extra.items():
+        for key, value in params.items():
+            check_override_text(tables[node], node, key, value, f"--set {node}:{key}={value}")
+
+
 def lockstep_overrides(form: str, operators: Sequence[str] = ()) -> dict[str, dict[str, str]]:
     """What `clock: lockstep` sets on every node of a pipeline: use_sim_time everywhere, the
     driver's clock and its participants (the monitor; a separate controller, which also
@@ -140,6 +166,7 @@ def jump_pipeline(
     cfg = config or config_dir()
     shared = cfg / SHARED_PARAMS
     extra = extra or {}
+    check_overrides(extra)
     base = lockstep_overrides(form, operators) if clock == "lockstep" else {}
     monitor = {**base.get("monitor", {}), **extra.get("monitor", {})}
     if bag_dir is not None:

@@ -12,12 +12,15 @@ Each node reads its own params-file section (driver_node:, jump_controller:) and
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 
-from evrr_control.controller.node import JumpControllerNode
+from evrr_control.controller.node import JumpControllerNode, controller_help_section
+from evrr_control.platform_params import model_help_section
+from evrr_msgs_py.node_help import help_requested, print_node_help, summary_of
 from evrr_msgs_py.runtime import EvrrNode, run_nodes
 
-from .driver_node import DriverNode, run_with_executor
+from .driver_node import HELP_EXAMPLE, DriverNode, driver_help_section, run_with_executor
 
 
 def compose() -> list[EvrrNode]:
@@ -33,7 +36,14 @@ def compose() -> list[EvrrNode]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_with_executor(lambda args, ex: run_nodes(compose, args, executor=ex), argv)
+    args = list(sys.argv if argv is None else argv)
+    if help_requested(args):  # before anything touches ROS: --help never starts the loop
+        return print_node_help(
+            "jump_pipeline", summary_of(__doc__),
+            [driver_help_section(), controller_help_section(), model_help_section()],
+            example=HELP_EXAMPLE.format(prog="jump_pipeline",
+                                        more=" --params-file config/jump_controller.yaml"))
+    return run_with_executor(lambda args, ex: run_nodes(compose, args, executor=ex), args)
 
 
 if __name__ == "__main__":

@@ -125,6 +125,11 @@ class SequencedDrive(Drive):
         return self._seq.state
 
     @property
+    def statusword(self) -> int:
+        """The statusword read in the last period."""
+        return self._seq.statusword
+
+    @property
     def stopping(self) -> bool:
         """True while a safe stop holds the target at zero (cleared by request(ENABLE))."""
         return self._seq.stopping

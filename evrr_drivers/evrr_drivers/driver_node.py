@@ -43,12 +43,10 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from evrr_control.platform_params import MODEL_PARAM_SPECS, build_platform
+from evrr_control.platform_params import MODEL_PARAM_SPECS, build_platform, model_help_section
 from evrr_control.recording.recorder import CdrTemplate, serialize_for_bag
 from evrr_msgs_py.drive import (
     ContractError,
@@ -60,8 +58,9 @@ from evrr_msgs_py.drive import (
     MotorState,
 )
 from evrr_msgs_py.lockstep import CLOCK_CHOICES, LockstepPermit
+from evrr_msgs_py.node_help import ParamSection, help_requested, print_node_help, summary_of
+from evrr_msgs_py.overrides import pre_node_value
 from evrr_msgs_py.params import ParameterConfigError, ParamSpec, declare_parameters
-from evrr_msgs_py.params_file import load_params_file
 from evrr_msgs_py.runtime import (
     EXIT_CONFIG_ERROR,
     EXIT_RUNTIME_ERROR,
@@ -94,9 +93,30 @@ NO_AFFINITY = [-1]  # ROS 2 parameters cannot carry a typed empty list
 _PER_CYCLE_STATUS_BITS = 0x0080 | 0x0400 | 0x0800
 _FAULT_STATES = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
 CLAMP_WARN_PERIOD_NS = 1_000_000_000
+# No torque possible: what close() must leave the drive in.
+_DISABLED_STATES = (DriveState.NOT_READY_TO_SWITCH_ON, DriveState.SWITCH_ON_DISABLED,
+                    DriveState.READY_TO_SWITCH_ON, DriveState.FAULT)
+CLOSE_ACK_TIMEOUT_S = 1.0  # the last drive status reaching its readers at shutdown
 DIAGNOSTICS_PERIOD_S = 1.0
 LOOP_DIAG_NAME = "evrr/driver_loop"
 WATCHDOG_DIAG_NAME = "evrr/driver_watchdog"
+
+# The motor model's peak current (config/platform_1dof.yaml): the highest current limit a
+# driver may be given (the drive's own peak, 0x6073, is checked by the canopen backend).
+MOTOR_PEAK_PARAM = "model.motor.iq_peak"
+
+
+@dataclass(frozen=True)
+class BoundedParamSpec(ParamSpec):
+    """A parameter whose upper bound is another parameter's value (the table shows its name;
+    DriverConfig.from_values checks it once both values are known)."""
+
+    bound: str = ""
+
+    def allowed_text(self) -> str:
+        lo = "-inf" if self.min is None else f"{self.min:g}"
+        return f"[{lo}, {self.bound}]" + (f" {self.unit}" if self.unit else "")
+
 
 DRIVER_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec("backend", "sim", "drive backend", choices=BACKENDS),
@@ -105,9 +125,10 @@ DRIVER_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec("watchdog_ms", 5.0,
               "no fresh command for this long (stream started, drive enabled) -> safe stop", "ms",
               min=1.0, max=100.0),
-    ParamSpec("iq_limit_a", 92.0,
-              "current limit: commands beyond +-iq_limit_a are clamped (counted, warned)", "A",
-              min=0.1, max=500.0),
+    BoundedParamSpec("iq_limit_a", 92.0,
+                     "current limit: commands beyond +-iq_limit_a are clamped (counted, "
+                     "warned); at most the motor's peak current", "A",
+                     min=0.1, bound=MOTOR_PEAK_PARAM),
     ParamSpec("command_nan_policy", "safe_stop",
               "NaN/inf command: safe_stop (zero current, quick stop) | reject (drop, count)",
               choices=("safe_stop", "reject")),
@@ -241,6 +262,14 @@ class DriverConfig:
                 f"node '{NODE_NAME}': watchdog_ms = {values['watchdog_ms']} is shorter than one "
                 f"control period ({period_ns / 1e6:g} ms at control_rate_hz = {rate})"
             )
+        iq_limit = float(values["iq_limit_a"])
+        peak = float(values.get(MOTOR_PEAK_PARAM, _SPEC_BY_NAME[MOTOR_PEAK_PARAM].default))
+        if iq_limit > peak:
+            spec = _SPEC_BY_NAME["iq_limit_a"]
+            raise ParameterConfigError(
+                f"node '{NODE_NAME}': parameter 'iq_limit_a' = {iq_limit:g} A is outside "
+                f"[{spec.min:g}, {peak:g}] A: at most the motor's peak current "
+                f"'{MOTOR_PEAK_PARAM}' = {peak:g} A (config/platform_1dof.yaml)")
         clock = str(values["clock"])
         backend = str(values["backend"])
         if clock == "lockstep" and not _simulated(backend, values):
@@ -304,46 +333,9 @@ def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_
     return cfg
 
 
-def _override_value(argv: Sequence[str], name: str, default: Any) -> Any:
-    """A parameter's value as rcl/rclpy will resolve it from the command line, for the few
-    settings needed before the node exists (the executor).
-
-    Model of rclpy 7.1 (checked against it by tests/test_driver_node.py): params-file sections
-    and `-p` (into '/**', or into the node's section as `-p node:name:=value`) are merged per
-    section; the sections are applied in the order they first appeared, so a node-specific
-    section seen after '/**' beats a bare `-p`.
-    """
-    node_name = NODE_NAME
-    for i, arg in enumerate(argv[:-1]):
-        if arg in ("-r", "--remap") and argv[i + 1].startswith("__node:="):
-            node_name = argv[i + 1].split(":=", 1)[1]
-    ours = {"/**", node_name, "/" + node_name}
-    sections: dict[str, dict[str, Any]] = {}
-    ros_args = False
-    for i, arg in enumerate(argv):
-        if arg == "--ros-args":
-            ros_args = True
-        elif arg == "--params-file" and i + 1 < len(argv):
-            for key, params in load_params_file(Path(argv[i + 1])).items():
-                key = "/**" if key == "/**" else "/" + key.lstrip("/")
-                sections.setdefault(key, {}).update(params)
-        elif ros_args and arg in ("-p", "--param") and i + 1 < len(argv):
-            key, sep, text = argv[i + 1].partition(":=")
-            if sep:
-                # '-p name:=v' goes to '/**', '-p node:name:=v' to that node's section.
-                node, _, name_ = key.rpartition(":")
-                section = "/" + node.lstrip("/") if node else "/**"
-                sections.setdefault(section, {})[name_] = yaml.safe_load(text)
-    value = default
-    for key, params in sections.items():
-        if key in ours or key.lstrip("/") in ours:
-            value = params.get(name, value)
-    return value
-
-
 def executor_choice(argv: Sequence[str]) -> str:
     spec = _SPEC_BY_NAME["executor"]
-    value = _override_value(argv, "executor", spec.default)
+    value = pre_node_value(argv, NODE_NAME, "executor", spec.default)
     spec.check_value(value, f"node '{NODE_NAME}'")
     return str(value)
 
@@ -434,6 +426,22 @@ class DriverCycle:
         self._last_clamp_warn_ns = -CLAMP_WARN_PERIOD_NS
         self._clamped_since_warn = 0
 
+    def closed_status(self, state: DriveState, statusword: int) -> DriveStatus | None:
+        """The drive status after the drive was closed (loop stopped), stamped one period
+        after the last state (lockstep) or now; None when it is the last status already."""
+        last = self.status
+        if last is not None and last.state is state and last.statusword == statusword:
+            return None
+        stamp_ns = (self.last_stamp_ns + self.config.period_ns if self.config.lockstep
+                    else self.epoch_offset_ns + time.monotonic_ns())
+        self.status = DriveStatus(
+            state=state, statusword=statusword,
+            error_code=last.error_code if last is not None else 0,
+            fault=self.safe_stop_reason, backend=self.drive.backend_name,
+            safe_stop=self.safe_stop_active, stamp_ns=stamp_ns)
+        self.status_changes += 1
+        return self.status
+
     # -- inputs from other threads --------------------------------------------------------
     def submit_command(self, answers_stamp_ns: int, iq_command: float) -> bool:
         """From the subscription callback; False when ignored (a cycle hook is in charge)."""
@@ -515,6 +523,11 @@ class DriverCycle:
     def lockstep_fault(self, reason: str) -> None:
         """A lockstep participant was lost (loop thread, before the next step): the same safe
         stop as the watchdog's, zero current from that step on, quick stop the one after."""
+        self._lost_participant = reason
+
+    def request_safe_stop(self, reason: str) -> None:
+        """From another thread (a single string store, taken by the next step): the
+        watchdog's safe stop, zero current from the next step on."""
         self._lost_participant = reason
 
     def _note_clamp(self, now_ns: int) -> None:
@@ -764,6 +777,7 @@ class DriverNode(EvrrNode):
         if bind_cycle is not None:
             bind_cycle(self.cycle)
         self._malformed = 0
+        self._other_driver_seen = False
         # Subscriptions in this order: the executor serves ready ones in creation order, so a
         # drive request sent before a command (or before a permit) is handled before it.
         self.create_subscription(
@@ -900,7 +914,23 @@ class DriverNode(EvrrNode):
             return
         self.cycle.submit_request(request.kind)
 
+    def _check_single_driver(self) -> None:
+        """A second /evrr/motor_state publisher on this domain is a second pipeline (or a
+        replay) whose controller's commands this driver would take: stop, say so."""
+        if self._other_driver_seen:
+            return
+        writers = self.count_publishers(topics.MOTOR_STATE.name)
+        if writers > 1:
+            self._other_driver_seen = True
+            reason = (f"another publisher of {topics.MOTOR_STATE.name} on ROS domain "
+                      f"{self.context.get_domain_id()} ({writers} in all): a second pipeline or a "
+                      "replay, whose commands could reach this drive; run each pipeline on "
+                      "its own domain (evrr_jump does by default)")
+            self.get_logger().error(f"safe stop: {reason}")
+            self.cycle.request_safe_stop(reason)
+
     def _publish_diagnostics(self) -> None:
+        self._check_single_driver()
         cycles = self.stats.cycles
         stamp_ns = (self.cycle.last_stamp_ns if self.config.lockstep
                     else self.cycle.epoch_offset_ns + time.monotonic_ns())
@@ -937,10 +967,30 @@ class DriverNode(EvrrNode):
             self.loop.stop()
             self.loop = None
         if self.drive is not None:
+            drive, self.drive = self.drive, None
             try:
-                self.drive.close()
+                drive.close()
             finally:
-                self.drive = None
+                self._report_closed(drive)
+
+    def _report_closed(self, drive: Drive) -> None:
+        """The state close() left the drive in: logged, and published as the last drive
+        status (acknowledged, bounded) so the recording ends with it."""
+        state = getattr(drive, "state", None)
+        if not isinstance(state, DriveState) or getattr(self, "cycle", None) is None:
+            return
+        disabled = state in _DISABLED_STATES
+        (self.get_logger().info if disabled else self.get_logger().error)(
+            f"shutdown: zero current, drive {state.value}"
+            + ("" if disabled else " (NOT disabled: check the drive)"))
+        status = self.cycle.closed_status(state, int(getattr(drive, "statusword", 0)))
+        if status is None:
+            return
+        try:
+            self._pub_status.publish(serialize_for_bag(status.to_msg()))
+            self._pub_status.wait_for_all_acked(Duration(seconds=CLOSE_ACK_TIMEOUT_S))
+        except Exception as exc:  # rclpy already shutting down: the log line stands
+            self.get_logger().warning(f"final drive status not published: {exc}")
 
     def close(self) -> None:
         self._teardown()
@@ -958,8 +1008,28 @@ def run_with_executor(runner: Callable[[list[str], str], int],
     return runner(args, executor)
 
 
+def driver_help_section() -> ParamSection:
+    return ParamSection("parameters of driver_node (config/driver.yaml; the README's "
+                        "\"driver_node\" table)", NODE_PARAM_SPECS)
+
+
+HELP_SUMMARY = (
+    f"{summary_of(__doc__)}\n\nPublishes /evrr/motor_state every cycle, /evrr/drive_status, "
+    "/diagnostics and (simulated drives) /evrr/sim_truth; takes /evrr/current_command and "
+    "/evrr/drive_request. The drive starts disabled: only an explicit 'enable' on "
+    "/evrr/drive_request powers it; watchdog, NaN and fault reactions: README \"Safety "
+    "behaviour (driver_node)\".")
+HELP_EXAMPLE = ("{prog} --ros-args --params-file config/platform_1dof.yaml --params-file "
+                "config/driver.yaml{more} -p driver_node:watchdog_ms:=10")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_with_executor(lambda args, ex: run_node(DriverNode, args, executor=ex), argv)
+    args = list(sys.argv if argv is None else argv)
+    if help_requested(args):  # before anything touches ROS: --help never starts the loop
+        return print_node_help(NODE_NAME, HELP_SUMMARY,
+                               [driver_help_section(), model_help_section()],
+                               example=HELP_EXAMPLE.format(prog=NODE_NAME, more=""))
+    return run_with_executor(lambda args, ex: run_node(DriverNode, args, executor=ex), args)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
+import os
 import sys
 import threading
 import time
@@ -20,8 +20,16 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import rclpy
+from evrr_msgs_py.domain_lease import RUN_DOMAINS, DomainLease, DomainLeaseError, lease_domain
 from evrr_msgs_py.lockstep import LockstepPermit, PermitPublisher
-from evrr_msgs_py.ros_env import RosEnvironmentError, apply_network_defaults
+from evrr_msgs_py.ros_env import (
+    DOMAIN_ID_MAX,
+    DOMAIN_ID_VAR,
+    RosEnvironmentError,
+    apply_network_defaults,
+    validate_environment,
+)
+from evrr_msgs_py.runtime import StopRequest
 from evrr_msgs_py.stamps import header_stamp_ns
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -43,7 +51,7 @@ from .bringup import (
     jump_pipeline,
     parse_overrides,
 )
-from .launcher import Launcher, RunningNode, failure_exit_code
+from .launcher import Launcher, failure_exit_code, failure_report
 from .lockstep_schedule import LockstepSchedule, RecorderProgress, ScheduleError, run_schedule
 
 # evrr_model.md §7: what the paper measured on the 1-DOF platform.
@@ -202,16 +210,34 @@ def format_report(report: JumpReport, backend: str = "sim") -> str:
     return "\n".join(lines)
 
 
+EPILOG = """\
+exit codes:
+  0        the jump landed: report printed, bag (and plot) written
+  1        runtime failure: the pipeline did not come up, positioning or the jump timed out
+           or faulted, a node crashed, no report within --timeout, the analysis failed
+  2        bad input, before anything is enabled: an option, a params file, a --set
+           override, or a node refusing its configuration (its own error message is shown)
+  130/143  stopped by SIGINT/SIGTERM (the pipeline shut down in order)
+"""
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="evrr_jump", description=__doc__)
-    parser.add_argument("--backend", choices=("sim", "canopen"), default="sim")
+    parser = argparse.ArgumentParser(prog="evrr_jump", description=__doc__, epilog=EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--backend", choices=("sim", "canopen"), default="sim",
+                        help="drive backend: sim (the simulated Elmo on the platform model) or "
+                        "canopen (a real Elmo on can0, driver_node's canopen.* parameters; "
+                        "add --set driver_node:canopen.emulate=true for the emulated one) "
+                        "(default: %(default)s)")
     parser.add_argument("--pipeline", choices=PIPELINE_FORMS, default="composed",
-                        help="composed: controller stepped in the driver's 1 kHz cycle "
-                        "(default); processes: driver and controller as separate processes")
+                        help="composed: controller stepped in the driver's 1 kHz cycle, one "
+                        "process; processes: driver and controller as separate processes "
+                        "(default: %(default)s)")
     parser.add_argument("--clock", choices=CLOCKS, default="realtime",
-                        help="realtime: the 1 kHz loop on the machine's clock (default); "
+                        help="realtime: the 1 kHz loop on the machine's clock; "
                         "lockstep: simulation time owned by the driver, commands at fixed "
-                        "simulation times, the same run on any machine")
+                        "simulation times, the same run on any machine (default: "
+                        "%(default)s)")
     defaults = LockstepSchedule()
     parser.add_argument("--position-at", type=float, default=defaults.position_at_s,
                         metavar="S", help="lockstep: simulation time of 'position' "
@@ -227,15 +253,32 @@ def main(argv: list[str] | None = None) -> int:
                         "the nodes allow, the default)")
     parser.add_argument("--out-dir", type=Path, default=None,
                         help="run directory (default runs/<UTC time>)")
-    parser.add_argument("--config-dir", type=Path, default=None)
-    parser.add_argument("--timeout", type=float, default=60.0, help="seconds for the whole job")
-    parser.add_argument("--no-plot", action="store_true")
+    parser.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
+                        help="directory of the params files platform_1dof.yaml, driver.yaml, "
+                        "jump_controller.yaml and monitor.yaml (default: $EVRR_CONFIG_DIR, "
+                        "else the checkout's config/, else the installed "
+                        "share/evrr_drivers/config)")
+    parser.add_argument("--timeout", type=float, default=60.0, metavar="S",
+                        help="seconds the whole job may take, start-up to jump report; a "
+                        "finite number > 0 (default: %(default)g)")
+    parser.add_argument("--no-plot", action="store_true",
+                        help="skip the analysis plot jump_analysis.png in the run directory "
+                        "(default: it is written after a landed jump)")
+    parser.add_argument("--domain-id", default="auto", metavar="auto|env|N",
+                        help="ROS domain of the run: auto (default) leases a domain no other "
+                        f"run of ours on this host holds ({RUN_DOMAINS.start}.."
+                        f"{RUN_DOMAINS.stop - 1}), so two jobs can never command each other; "
+                        "env: ROS_DOMAIN_ID as set (to watch the run from another shell); "
+                        f"N: that domain (0..{DOMAIN_ID_MAX})")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="NODE:PARAM=VALUE",
                         help="parameter override on top of the params files, e.g. "
                              "driver_node:canopen.emulate=true (NODE: "
-                             f"{', '.join(OVERRIDE_NODES)})")
+                             f"{', '.join(OVERRIDE_NODES)}); repeatable (default: none)")
     args = parser.parse_args(argv)
+    if not (math.isfinite(args.timeout) and args.timeout > 0.0):
+        parser.error(f"--timeout {args.timeout!r}: seconds for the whole job, a finite "
+                     "number > 0")
     try:
         extra = parse_overrides(args.overrides)
         schedule = LockstepSchedule(args.position_at, args.start_at, args.end_at)
@@ -250,13 +293,18 @@ def main(argv: list[str] | None = None) -> int:
                          "(0: as fast as the nodes allow)")
         extra.setdefault("driver_node", {})["lockstep.real_time_factor"] = \
             repr(float(args.real_time_factor))
+    out_dir = args.out_dir or new_run_dir()
+    bag_dir = out_dir / "bag"
+    refusal = out_dir_refusal(out_dir)
+    if refusal:  # before anything is taken or written: an earlier run's files stay as they are
+        print(f"error: {refusal}; {OUT_DIR_HINT}", file=sys.stderr)
+        return 2
     try:
         apply_network_defaults()
-    except RosEnvironmentError as exc:
+        lease = choose_domain(args.domain_id)
+    except (RosEnvironmentError, DomainLeaseError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    out_dir = args.out_dir or Path("runs") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    bag_dir = out_dir / "bag"
     cfg = args.config_dir or config_dir()
     for name in ("platform_1dof.yaml", "driver.yaml", "jump_controller.yaml", "monitor.yaml"):
         if not (cfg / name).is_file():
@@ -267,23 +315,24 @@ def main(argv: list[str] | None = None) -> int:
                               clock=args.clock, operators=[OPERATOR_NAME] if lockstep else ())
     except ValueError as exc:
         parser.error(str(exc))
-    out_dir.mkdir(parents=True, exist_ok=True)
+    # From here on a signal is a request to stop in order (controller, driver, monitor),
+    # never an exception half-way through starting or stopping the pipeline.
+    interrupted = StopRequest().install()
+    refusal = claim_out_dir(out_dir)
+    if refusal:
+        print(f"error: {refusal}; {OUT_DIR_HINT}", file=sys.stderr)
+        return 2
     launcher = Launcher(specs, log_dir=out_dir / "logs")
     print(f"[evrr_jump] starting pipeline ({args.pipeline}, {args.backend} backend, "
-          f"{args.clock} clock), logs in {out_dir / 'logs'}", flush=True)
+          f"{args.clock} clock, ROS domain {os.environ.get(DOMAIN_ID_VAR, '0')}"
+          f"{' leased for this run' if lease is not None else ''}), "
+          f"logs in {out_dir / 'logs'}", flush=True)
+    code = 1
+    t_end = time.monotonic() + args.timeout
     launcher.start()
     rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     op = Operator(state_subscribers=2 if args.pipeline == "composed" else 3, lockstep=lockstep)
-    executor = SingleThreadedExecutor()
-    executor.add_node(op)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    interrupted = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: interrupted.set())
-
-    code = 1
-    t_end = time.monotonic() + args.timeout
+    spinner = OperatorSpinner(op)
     try:
         if lockstep:
             code = run_lockstep(op, launcher, interrupted, schedule)
@@ -293,20 +342,64 @@ def main(argv: list[str] | None = None) -> int:
         if code and failed is not None:
             code = failure_exit_code(failed)
     finally:
-        executor.shutdown(timeout_sec=1.0)  # before rclpy.shutdown, or the process aborts
+        spinner.stop()  # the spin thread ends before the node goes: no callback on a dead handle
         op.destroy_node()
         rclpy.try_shutdown()
         codes = launcher.stop()
         print(f"[evrr_jump] nodes stopped: {codes}", flush=True)
+    if interrupted.is_set():
+        print(f"[evrr_jump] {interrupted.name}: run stopped, pipeline shut down "
+              f"(bag: {bag_dir})", file=sys.stderr, flush=True)
+        return 128 + interrupted.signum
     if op.report is not None:
         print(format_report(op.report, args.backend), flush=True)
-    print(f"[evrr_jump] bag: {bag_dir}", flush=True)
+    # out_dir was new or empty: a bag there is this run's, and none means none was recorded.
+    print(f"[evrr_jump] bag: {bag_dir}" if bag_dir.exists() else
+          f"[evrr_jump] no bag recorded (none in {out_dir})", flush=True)
     if code == 0 and not args.no_plot:
         code = analyse(bag_dir, out_dir)
     return code
 
 
-def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
+def choose_domain(choice: str) -> DomainLease | None:
+    """--domain-id: sets ROS_DOMAIN_ID for this process and the nodes it starts; the lease
+    (auto) is held until the process ends."""
+    if choice == "env":
+        return None
+    if choice == "auto":
+        lease = lease_domain(RUN_DOMAINS)
+        os.environ[DOMAIN_ID_VAR] = str(lease.domain_id)
+        return lease
+    if not choice.isdigit() or not 0 <= int(choice) <= DOMAIN_ID_MAX:
+        raise RosEnvironmentError(f"--domain-id {choice!r}: auto, env or an integer "
+                                  f"0..{DOMAIN_ID_MAX}")
+    os.environ[DOMAIN_ID_VAR] = choice
+    validate_environment(os.environ)
+    return None
+
+
+class OperatorSpinner:
+    """Spins the operator node in a thread until stop(); stop() returns once the thread has
+    left the executor, so destroying the node cannot race a callback."""
+
+    def __init__(self, node: Node) -> None:
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(node)
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name="operator-spin", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._done.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def stop(self) -> None:
+        self._done.set()
+        self._thread.join(5.0)
+        self.executor.shutdown(timeout_sec=1.0)  # before rclpy.shutdown, or the process aborts
+
+
+def run_sequence(op: Operator, launcher: Launcher, interrupted: StopRequest,
                  t_end: float) -> int:
     def left() -> float:
         return max(0.0, t_end - time.monotonic())
@@ -317,8 +410,7 @@ def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
         failed = launcher.failed()
         if failed is not None and not reported:  # once, with the cause from its log
             reported.append(failed.spec.name)
-            print(f"error: node {failed.spec.name} exited ({failed.process.returncode}): "
-                  f"{failure_cause(failed)}", file=sys.stderr)
+            print(failure_report(failed), file=sys.stderr)
         return failed is None and not interrupted.is_set()
 
     # Readiness: the driver streams motor state, the controller has latched its phase and the
@@ -363,7 +455,7 @@ def run_sequence(op: Operator, launcher: Launcher, interrupted: threading.Event,
     return 0
 
 
-def run_lockstep(op: Operator, launcher: Launcher, interrupted: threading.Event,
+def run_lockstep(op: Operator, launcher: Launcher, interrupted: StopRequest,
                  schedule: LockstepSchedule) -> int:
     """The jump on the lockstep clock (commands at fixed simulation times); then the report."""
     def alive() -> bool:
@@ -375,8 +467,7 @@ def run_lockstep(op: Operator, launcher: Launcher, interrupted: threading.Event,
     except ScheduleError as exc:
         failed = launcher.failed()
         if failed is not None:
-            print(f"error: node {failed.spec.name} exited ({failed.process.returncode}): "
-                  f"{failure_cause(failed)}", file=sys.stderr)
+            print(failure_report(failed), file=sys.stderr)
         print(f"error: {exc}", file=sys.stderr)
         return 1
     # The monitor has recorded the run's end (run_schedule waited for it): its report is out.
@@ -390,17 +481,51 @@ def run_lockstep(op: Operator, launcher: Launcher, interrupted: threading.Event,
     return 0 if report is not None and math.isfinite(report.estimated_height_m) else 1
 
 
-def failure_cause(node: RunningNode) -> str:
-    """The 'error:' lines a node printed before it exited (its own words), else its last
-    line, and where its whole log is."""
-    where = f"log {node.log_path}" if node.log_path is not None else "no log kept"
+RUN_ENTRIES = ("bag", "logs", "jump_analysis.png")  # what a run leaves in its --out-dir
+OUT_DIR_HINT = ("nothing was started and nothing in it was changed; give --out-dir a directory "
+                "that does not exist yet (or an empty one), or leave --out-dir out for a new "
+                "runs/<UTC time>")
+
+
+def new_run_dir(root: Path = Path("runs")) -> Path:
+    """runs/<UTC time>, with -2, -3, ... when a run of the same second already has it."""
+    base = root / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = base.with_name(f"{base.name}-{n}")
+    return path
+
+
+def out_dir_refusal(out_dir: Path) -> str:
+    """Why out_dir cannot take this run ('' when it can). A run goes only into a new or empty
+    directory: its logs would overwrite an earlier run's and its bag could not be written."""
+    if not out_dir.exists():
+        return ""
+    if not out_dir.is_dir():
+        return f"--out-dir {out_dir} exists and is not a directory"
     try:
-        lines = node.log_path.read_text(errors="replace").splitlines() if node.log_path else []
-    except OSError:
-        lines = []
-    errors = [ln.strip() for ln in lines if ln.startswith("error:")]
-    said = errors[-3:] or lines[-1:]
-    return ("; ".join(said) + f" ({where})") if said else where
+        held = sorted(p.name for p in out_dir.iterdir())
+    except OSError as exc:
+        return f"--out-dir {out_dir}: cannot read it: {exc.strerror or exc}"
+    if not held:
+        return ""
+    what = "already holds a run" if set(held) & set(RUN_ENTRIES) else "is not empty"
+    shown = ", ".join(held[:5]) + (", ..." if len(held) > 5 else "")
+    return f"--out-dir {out_dir} {what} ({shown})"
+
+
+def claim_out_dir(out_dir: Path) -> str:
+    """Create out_dir/logs exclusively ('' on success, else why not): of two runs started on
+    one directory at once, the second is refused here, before it opens any log."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "logs").mkdir()
+    except FileExistsError:
+        return out_dir_refusal(out_dir) or f"--out-dir {out_dir} is taken by another run"
+    except OSError as exc:
+        return f"--out-dir {out_dir}: cannot create it: {exc.strerror or exc}"
+    return ""
 
 
 def analyse(bag_dir: Path, out_dir: Path) -> int:

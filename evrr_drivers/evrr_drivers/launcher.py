@@ -13,7 +13,6 @@ import argparse
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,7 +20,12 @@ from pathlib import Path
 from typing import IO
 
 from evrr_msgs_py.ros_env import RosEnvironmentError, child_environment
-from evrr_msgs_py.runtime import EXIT_CONFIG_ERROR, EXIT_RUNTIME_ERROR, EXIT_WITH_PARENT_VAR
+from evrr_msgs_py.runtime import (
+    EXIT_CONFIG_ERROR,
+    EXIT_RUNTIME_ERROR,
+    EXIT_WITH_PARENT_VAR,
+    StopRequest,
+)
 
 from .bringup import (
     CLOCKS,
@@ -50,6 +54,48 @@ def failure_exit_code(node: RunningNode) -> int:
     return EXIT_CONFIG_ERROR if node.process.returncode == EXIT_CONFIG_ERROR else EXIT_RUNTIME_ERROR
 
 
+MAX_REPORTED_ERRORS = 3
+
+
+def node_errors(text: str) -> list[str]:
+    """The error messages in a node's output, whole: each 'error:' line with the indented
+    lines that continue it (a refusal lists its problems as '  - ...' lines below its first)."""
+    blocks: list[list[str]] = []
+    open_block = False
+    for line in text.splitlines():
+        if line.startswith("error:"):
+            blocks.append([line.rstrip()])
+            open_block = True
+        elif open_block and line[:1] in (" ", "\t") and line.strip():
+            blocks[-1].append(line.rstrip())
+        else:
+            open_block = False
+    return ["\n".join(b) for b in blocks]
+
+
+def failure_report(node: RunningNode, note: str = "") -> str:
+    """What to tell the user of a node that ended the run: how it exited, where its output is,
+    and its own error messages in full (the last few), quoted from its log."""
+    code = node.process.returncode
+    how = f"exited with {code}"
+    if code is not None and code < 0:  # Popen: -N = ended by signal N
+        names = {s.value: s.name for s in signal.Signals}
+        how = f"was killed by {names.get(-code, f'signal {-code}')}"
+    lines: list[str] = []
+    if node.log_path is None:
+        where = "its output is above"
+    else:
+        where = f"log {node.log_path}"
+        try:
+            text = node.log_path.read_text(errors="replace")
+        except OSError:
+            text = ""
+        said = node_errors(text)[-MAX_REPORTED_ERRORS:] or text.splitlines()[-1:]
+        lines = ["  " + ln for block in said for ln in block.splitlines()]
+    head = f"error: node '{node.spec.name}' {how}{note} ({where})"
+    return "\n".join([head + (":" if lines else ""), *lines])
+
+
 class Launcher:
     def __init__(self, specs: Sequence[NodeSpec], log_dir: Path | None = None,
                  domain_id: int | None = None, echo: bool = True) -> None:
@@ -72,8 +118,12 @@ class Launcher:
                 self._logs.append(out)  # type: ignore[arg-type]
             else:
                 out = subprocess.DEVNULL if not self.echo else None  # type: ignore[assignment]
+            # Its own process group: a terminal's Ctrl-C (or `timeout`, which signals a
+            # group) reaches only us, and stop() takes the nodes down in STOP_ORDER; a node
+            # hit directly could close the bag before the driver's safe stop is in it.
+            # EXIT_WITH_PARENT ends a node whose launcher is killed outright.
             proc = subprocess.Popen(cmd, env=self.env, stdout=out, stderr=subprocess.STDOUT
-                                    if out is not None else None)
+                                    if out is not None else None, process_group=0)
             self.nodes.append(RunningNode(spec, proc, log_path))
 
     def failed(self) -> RunningNode | None:
@@ -106,26 +156,65 @@ class Launcher:
         return codes
 
 
+LAUNCH_EPILOG = """\
+a jump: the controller waits in IDLE for commands on /evrr/jump_command (std_msgs/String):
+  'position' enables the drive and moves the knee to q2_0, 'start' fires the burst once READY
+  ('abort', 'reset' too). Without a ros2 CLI, let the controller do it by itself:
+    evrr_launch --set jump_controller:auto_start=true
+  (positions at the first motor state, jumps auto_start_delay = 1 s after READY). With ROS 2:
+    ros2 topic pub --once -w 2 /evrr/jump_command std_msgs/msg/String "{data: position}"
+    ros2 topic pub --once -w 2 /evrr/jump_command std_msgs/msg/String "{data: start}"
+  evrr_jump does all of this in one command and prints the jump report.
+
+exit codes:
+  0  stopped by Ctrl-C/SIGTERM, every node ended cleanly
+  1  a node failed at run time (its error is shown), or a node did not stop cleanly
+  2  bad input, before anything is enabled: an option, a --set override, the params files
+     or the environment, or a node refusing its configuration (its own error message is
+     shown)
+"""
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="evrr_launch",
-        description="Start driver_node, jump_controller and monitor as processes "
-        "(the same nodes and parameters files as jump.launch.py).",
+        description="Start the jump pipeline with the same nodes and params files as "
+        "jump.launch.py: the monitor\n(recording a bag) and jump_pipeline (driver_node and "
+        "jump_controller composed in one process),\nor with --pipeline processes the monitor, "
+        "driver_node and jump_controller as three processes.\nRuns until Ctrl-C/SIGTERM or "
+        "until a node exits; the drive stays disabled until a jump is\ncommanded (below).",
+        epilog=LAUNCH_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--backend", choices=("sim", "canopen"), default="sim")
+    parser.add_argument("--backend", choices=("sim", "canopen"), default="sim",
+                        help="drive backend: sim (the simulated Elmo on the platform model) or "
+                        "canopen (a real Elmo on can0; --set driver_node:canopen.emulate=true "
+                        "for the emulated one) (default: %(default)s)")
     parser.add_argument("--pipeline", choices=PIPELINE_FORMS, default="composed",
-                        help="controller composed into the driver process, or separate processes")
+                        help="composed: jump_controller stepped inside driver_node's 1 kHz "
+                        "cycle, one process (jump_pipeline); processes: driver_node and "
+                        "jump_controller as separate processes (default: %(default)s)")
     parser.add_argument("--clock", choices=CLOCKS, default="realtime",
-                        help="realtime (default) or lockstep: simulation time owned by the "
-                        "driver (simulated backends), every node on use_sim_time; the clock "
-                        "starts once the monitor (and a separate controller) are up")
-    parser.add_argument("--config-dir", type=Path, default=None, help="params files directory")
-    parser.add_argument("--bag-dir", type=Path, default=None, help="where the monitor records")
-    parser.add_argument("--log-dir", type=Path, default=None, help="per-node log files")
+                        help="realtime: the 1 kHz loop on the machine's clock; lockstep: "
+                        "simulation time owned by the driver (simulated backends), every node "
+                        "on use_sim_time; the clock starts once the monitor (and a separate "
+                        "controller) are up (default: %(default)s)")
+    parser.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
+                        help="directory of the params files platform_1dof.yaml, driver.yaml, "
+                        "jump_controller.yaml and monitor.yaml (default: $EVRR_CONFIG_DIR, "
+                        "else the checkout's config/, else the installed "
+                        "share/evrr_drivers/config)")
+    parser.add_argument("--bag-dir", type=Path, default=None, metavar="DIR",
+                        help="where the monitor records its bag; must not exist or be empty "
+                        "(default: the monitor's bag_dir, '' in config/monitor.yaml: "
+                        "runs/<UTC time>/bag under the current directory)")
+    parser.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
+                        help="write each node's output to DIR/<node>.log (default: none, the "
+                        "nodes print to this terminal)")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="NODE:PARAM=VALUE",
-                        help="parameter override on top of the params files (NODE: "
-                             f"{', '.join(OVERRIDE_NODES)})")
+                        help="parameter override on top of the params files, e.g. "
+                             "jump_controller:auto_start=true (NODE: "
+                             f"{', '.join(OVERRIDE_NODES)}); repeatable (default: none)")
     args = parser.parse_args(argv)
     try:
         extra = parse_overrides(args.overrides)
@@ -136,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
                               extra, form=args.pipeline, clock=args.clock)
     except ValueError as exc:
         parser.error(str(exc))
+    stop = StopRequest().install()  # a signal from here on: stop the nodes in order
     try:
         launcher = Launcher(specs, log_dir=args.log_dir)
         launcher.start()
@@ -146,9 +236,6 @@ def main(argv: list[str] | None = None) -> int:
         print("[evrr_launch] lockstep clock: simulation time starts once every participant "
               "has sent its permit (the driver's log names any it still waits for)",
               file=sys.stderr, flush=True)
-    stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
     failed = None
     while not stop.is_set():
         failed = launcher.failed()
@@ -157,8 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(0.1)
     codes = launcher.stop()
     if failed is not None:
-        print(f"error: node '{failed.spec.name}' exited with {failed.process.returncode}; "
-              "stopped the others", file=sys.stderr)
+        print(failure_report(failed, "; stopped the others"), file=sys.stderr)
         return failure_exit_code(failed)
     return 0 if all(c in (0, -signal.SIGINT) for c in codes.values()) else 1
 

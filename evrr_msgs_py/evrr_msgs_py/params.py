@@ -95,8 +95,11 @@ class ParamSpec:
         if isinstance(self.default, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if type(value) is not type(self.default):
+            # The range or choices too: what to give instead, in one message.
+            constrained = self.choices or self.min is not None or self.max is not None
+            allowed = f" ({self.allowed_text()})" if constrained else ""
             raise ParameterConfigError(
-                f"{where}: parameter '{self.name}' must be {self.type_name}, "
+                f"{where}: parameter '{self.name}' must be {self.type_name}{allowed}, "
                 f"got {type(value).__name__} {value!r}"
             )
         if isinstance(value, float) and not math.isfinite(value):
@@ -130,7 +133,12 @@ def check_mapping(specs: Sequence[ParamSpec], values: Mapping[str, Any], where: 
 def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, ParamValue]:
     """Declare every parameter of the table on the node; reject unknown, mistyped and
     out-of-range values with ParameterConfigError naming the node, parameter and range."""
+    from .overrides import check_node_overrides  # (it imports this module)
+
     specs = list(specs)
+    # The raw -p items first: a wrong type, a lost or misaddressed one is refused by name
+    # (rclpy's merged overrides below can no longer show them).
+    check_node_overrides(node, specs)
     where = f"node '{node.get_fully_qualified_name()}'"
     overrides: dict[str, Parameter] = node._parameter_overrides  # rclpy has no public getter
     unknown = sorted(

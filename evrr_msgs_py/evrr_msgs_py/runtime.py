@@ -1,8 +1,9 @@
 """Process runtime shared by every node's main(): network defaults, pre-flight checks,
 rclpy init, executor choice, clean shutdown on SIGINT/SIGTERM, exit codes.
 
-Exit codes: 0 clean, 2 bad configuration (environment, params file, parameter table),
-1 runtime failure. A node that fails its configuration never starts its work.
+Exit codes: 0 clean, 2 bad configuration (environment, params file, parameter table, a `-p`
+the node cannot apply: evrr_msgs_py.overrides), 1 runtime failure. A node that fails its
+configuration never starts its work.
 """
 
 from __future__ import annotations
@@ -14,10 +15,13 @@ import threading
 from collections.abc import Callable, Sequence
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
+from .overrides import check_builtin_overrides, check_node_targets, remember_command_line
 from .params import ParameterConfigError
 from .params_file import preflight
 from .ros_env import RosEnvironmentError, apply_network_defaults
@@ -42,6 +46,39 @@ def exit_with_parent() -> bool:
     libc = ctypes.CDLL(None, use_errno=True)
     libc.prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
     return os.getppid() != 1  # the parent may have gone before prctl
+
+
+class StopRequest:
+    """SIGINT/SIGTERM as a flag the main loop polls. The handler only stores an int: no lock,
+    no I/O. (A threading.Event set from a handler deadlocks when a second signal lands while
+    the main thread is inside that Event's own lock, in set() or wait(): seen as nested
+    on_signal -> Event.set frames with the 1 kHz loop left running.) Any number of signals
+    in any timing is one request; the shutdown that follows is bounded on its own."""
+
+    STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum = 0
+        self.count = 0
+
+    def install(self) -> StopRequest:
+        """Take SIGINT/SIGTERM for good (not restored: a signal during the shutdown must not
+        raise KeyboardInterrupt half-way through it)."""
+        for s in self.STOP_SIGNALS:
+            signal.signal(s, self._on_signal)
+        return self
+
+    def _on_signal(self, signum: int, _frame) -> None:
+        self.count += 1
+        if not self.signum:
+            self.signum = signum
+
+    def is_set(self) -> bool:
+        return self.signum != 0
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name if self.signum else ""
 
 
 class ConfigurationError(ValueError):
@@ -108,6 +145,35 @@ def shutdown_rclpy(executor: Executor | None, nodes: Sequence[Node], code: int) 
         os._exit(code)
 
 
+STOP_POLL_S = 0.05  # how soon a signal or request_exit() ends the spin
+
+
+def spin_until_stopped(executor: Executor, nodes: Sequence[EvrrNode], stop: StopRequest) -> None:
+    """Spin until a signal, a node's request_exit() or rclpy's shutdown. The executor spins
+    on its own (the events executor in C++, without a return to Python per message, which
+    spin_once in a loop costs: a third of a 1 kHz monitor's CPU); a steady timer every
+    STOP_POLL_S completes the future it spins for (and runs Python, so a signal's handler
+    runs within that time too)."""
+    if not nodes:
+        return
+    done = Future()
+
+    def check() -> None:
+        if stop.is_set() or any(n.exit_requested.is_set() for n in nodes) or not rclpy.ok():
+            if not done.done():
+                done.set_result(True)
+
+    timer = nodes[0].create_timer(STOP_POLL_S, check,
+                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
+    try:
+        check()
+        # With a timeout: rclpy 7's events executor never returns from an unbounded one.
+        while not done.done():
+            executor.spin_until_future_complete(done, timeout_sec=1.0)
+    finally:
+        nodes[0].destroy_timer(timer)
+
+
 def _fail(message: str, code: int) -> int:
     print(f"error: {message}", file=sys.stderr, flush=True)
     return code
@@ -129,41 +195,39 @@ def run_nodes(
 ) -> int:
     """Run nodes composed in one process on one executor (closed in reverse order)."""
     args = list(sys.argv if argv is None else argv)
+    stop = StopRequest().install()  # first: a signal at any moment is a clean stop
     if not exit_with_parent():
         return EXIT_RUNTIME_ERROR
     try:
         apply_network_defaults()
         preflight(args)
+        check_builtin_overrides(args)
     except (RosEnvironmentError, ParameterConfigError) as exc:
         return _fail(str(exc), EXIT_CONFIG_ERROR)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rcl argument / params parsing errors
         return _fail(f"ROS initialisation failed: {exc}", EXIT_CONFIG_ERROR)
+    # The nodes compare their raw -p items with what rclpy applied (declare_parameters).
+    remember_command_line(rclpy.get_default_context(), args)
 
     nodes: list[EvrrNode] = []
     exec_: Executor | None = None
     code = EXIT_OK
-    stop = threading.Event()
-
-    def on_signal(signum, _frame) -> None:
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        if stop.is_set():  # stopped while initialising: nothing to start
+            return EXIT_OK
         try:
             nodes = factory()
+            # A -p for a node this process does not run would be ignored by rcl.
+            check_node_targets(args, [n.get_fully_qualified_name() for n in nodes])
         except (ParameterConfigError, ConfigurationError) as exc:
             return _fail(str(exc), EXIT_CONFIG_ERROR)
         exec_ = make_executor(executor)
         for node in nodes:
             exec_.add_node(node)
 
-        def running() -> bool:
-            return not any(n.exit_requested.is_set() for n in nodes)
-
-        while not stop.is_set() and running() and rclpy.ok():
-            exec_.spin_once(timeout_sec=0.05)
+        spin_until_stopped(exec_, nodes, stop)
         code = max((n.exit_code for n in nodes), default=EXIT_OK)
     except Exception as exc:
         import traceback
@@ -178,6 +242,4 @@ def run_nodes(
                 print(f"error during close: {exc}", file=sys.stderr)
                 code = code or EXIT_RUNTIME_ERROR
         shutdown_rclpy(exec_, list(reversed(nodes)), code)
-        for s, handler in previous.items():
-            signal.signal(s, handler)
     return code

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from evrr_msgs_py.domain_lease import RUN_DOMAINS, DomainLease, try_lease
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent
 DISCOVERY_RANGE = "LOCALHOST"
@@ -43,25 +45,36 @@ class DomainAllocator:
             )
         self.base, self.count = base, count
         self._next = 0
+        self._leases: dict[int, DomainLease] = {}
         self._lock = threading.Lock()
 
     @classmethod
     def from_env(cls, env: Mapping[str, str] | None = None) -> DomainAllocator:
         env = os.environ if env is None else env
         base = int(env.get("EVRR_TEST_DOMAIN_BASE", "100"))
-        count = int(env.get("EVRR_TEST_DOMAIN_COUNT", str(DOMAIN_ID_MAX - base + 1)))
+        # Below evrr_jump's own range (domain_lease.RUN_DOMAINS), which its runs lease.
+        top = RUN_DOMAINS.start - 1 if base < RUN_DOMAINS.start else DOMAIN_ID_MAX
+        count = int(env.get("EVRR_TEST_DOMAIN_COUNT", str(top - base + 1)))
         return cls(base, count)
 
     def allocate(self) -> int:
+        """The next id of the range, round robin, that no other process of ours holds
+        (evrr_msgs_py.domain_lease: a second test run, an evrr_jump job on this host); an id
+        this process leased `count` allocations ago is taken again (that test is long over)."""
         with self._lock:
-            if self._next >= self.count:
-                raise RuntimeError(
-                    f"all {self.count} test ROS domain ids from {self.base} are used; "
-                    "raise EVRR_TEST_DOMAIN_COUNT or lower EVRR_TEST_DOMAIN_BASE"
-                )
-            domain = self.base + self._next
-            self._next += 1
-            return domain
+            for _ in range(self.count):
+                domain = self.base + self._next % self.count
+                self._next += 1
+                if domain in self._leases:
+                    return domain
+                lease = try_lease(domain)
+                if lease is not None:
+                    self._leases[domain] = lease
+                    return domain
+            raise RuntimeError(
+                f"all {self.count} test ROS domain ids from {self.base} are leased by other "
+                "processes; raise EVRR_TEST_DOMAIN_COUNT or move EVRR_TEST_DOMAIN_BASE"
+            )
 
 
 DOMAINS = DomainAllocator.from_env()

@@ -4,7 +4,8 @@
     analyze BAG BAG ... [--summary runs.csv] [--compare-png runs.png]   (several jumps)
 
 BAG is a rosbag2 bag directory (ours or any rosbag2 bag with the /evrr topics), a crashed bag
-directory without metadata.yaml, or a bare .mcap file. With several bags each is reported (and
+directory without metadata.yaml, or a bare .mcap file; --repair takes a bag directory or the
+.mcap file inside one and never rewrites an intact bag. With several bags each is reported (and
 plotted next to itself) as alone, then a comparison table follows (evrr_control.analysis.compare).
 Exit codes: 0 complete report(s), 3 a partial report (topics, phases or the end of the recording
 missing: the report says what), 2 bad input (not a bag, unreadable, bad parameters), 1 an
@@ -23,6 +24,7 @@ from typing import TYPE_CHECKING
 from evrr_msgs_py.params import ParameterConfigError
 
 if TYPE_CHECKING:  # the analysis modules are imported when used (a fast --help)
+    from ..recording.mcap_bag import BagRepair
     from .jump_analysis import JumpAnalysis
 
 EXIT_OK = 0
@@ -58,7 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-ratio", type=float, default=None,
                    help="floor of |k| in omega_J = omega_m / k (default: the monitor's)")
     p.add_argument("--repair", action="store_true",
-                   help="first rewrite a crashed bag in place (summary, footer, metadata.yaml)")
+                   help="first make a crashed bag whole in place (bag directory or its .mcap): "
+                        "an intact bag is left alone, a rewritten file's original is kept "
+                        "(<name>.mcap.truncated, metadata.yaml.bak), every custom-data record "
+                        "(evrr.model_parameters, ...) is kept")
     return p
 
 
@@ -100,17 +105,39 @@ def _worst(codes: list[int]) -> int:
     return EXIT_OK
 
 
+def repair_line(rep: BagRepair) -> str:
+    """What --repair did, in one line."""
+    s, kept = rep.summary, ", ".join(map(str, rep.backups))
+    if rep.action == "intact":
+        return (f"intact: {s.bag_dir} ({s.mcap_path.name} complete, metadata.yaml matches it, "
+                f"{s.message_count} messages): nothing to repair, left as it is")
+    if rep.action == "metadata":
+        return (f"repaired {s.bag_dir}: {rep.reason}; wrote metadata.yaml ({s.message_count} "
+                f"messages), {s.mcap_path.name} untouched"
+                + (f"; the previous metadata.yaml is kept as {kept}" if kept else ""))
+    return (f"repaired {s.bag_dir}: {rep.reason}; rewrote {s.mcap_path.name} with the "
+            f"{s.message_count} messages up to its last complete record; the original is "
+            f"kept as {kept}")
+
+
 def _analyse_one(bag_path: Path, args: argparse.Namespace, min_ratio: float,
                  overrides: dict | None) -> tuple[int, JumpAnalysis | None]:
     """Report (and plot) one bag: (exit code, the analysis or None)."""
-    from ..recording.mcap_bag import BagFormatError, recover_bag
+    from ..recording.mcap_bag import BagFormatError, repair_bag
     from .bag_reader import BagReadError, read_bag
     from .jump_analysis import analyse, analysis_json, format_analysis, platform_for
 
+    if args.repair:
+        try:
+            print(repair_line(repair_bag(bag_path)), flush=True)
+        except BagFormatError as exc:
+            print(f"error: --repair: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT, None
+        except OSError as exc:  # e.g. a read-only bag directory: nothing was replaced
+            print(f"error: --repair: cannot write in {exc.filename or bag_path}: "
+                  f"{exc.strerror or exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT, None
     try:
-        if args.repair:
-            summary = recover_bag(bag_path)
-            print(f"repaired {summary.bag_dir}: {summary.message_count} messages kept")
         bag = read_bag(bag_path)
         platform, source = platform_for(
             bag, overrides, "params file(s) " + ", ".join(map(str, args.params_file)))

@@ -22,6 +22,7 @@ import yaml
 from ..recording.mcap_bag import (
     METADATA_FILE,
     BagFormatError,
+    custom_data_of,
     find_mcap_files,
     scan_mcap,
 )
@@ -155,7 +156,7 @@ def _read_by_scan(files: list[Path], topics: set[str] | None, reason: str) -> Ra
             complete = False
             problems.append(f"{f.name} truncated: {scan.problem}; read {len(scan.messages)} "
                             "messages up to the last complete chunk")
-        custom.update(scan.metadata.get("evrr", {}))
+        custom.update(custom_data_of(scan))
         for ch in scan.channels.values():
             schema = scan.schemas.get(ch.schema_id)
             infos.setdefault(ch.topic, TopicInfo(

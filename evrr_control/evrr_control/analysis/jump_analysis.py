@@ -10,6 +10,7 @@ report, when present, are compared with the recomputation.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -128,6 +129,33 @@ def platform_for(bag: Bag, overrides: Mapping[str, Any] | None = None,
 
 
 # --------------------------------------------------------------------------- recompute
+def _source_problems(bag: Bag) -> list[str]:
+    """Signs of two publishers on the driver's stream: stamps that do not advance in the
+    order recorded (one driver's never go back), or the monitor's own diagnostics having
+    counted more than one publisher while it recorded."""
+    out = []
+    stamps = []
+    for _, msg in bag.get(topics.MOTOR_STATE.name):
+        try:
+            stamps.append(MotorState.from_msg(msg).stamp_ns)
+        except (ContractError, AttributeError, TypeError, ValueError):
+            continue
+    back = sum(1 for a, b in itertools.pairwise(stamps) if b <= a)
+    if back:
+        out.append(f"two sources on {topics.MOTOR_STATE.name}? {back} stamp(s) do not "
+                   "advance in recording order (a second driver or a replay on the domain)")
+    most = 0
+    for _, msg in bag.get(topics.DIAGNOSTICS.name):
+        for status in getattr(msg, "status", []):
+            for kv in status.values:
+                if kv.key == "motor_state_publishers" and kv.value.isdigit():
+                    most = max(most, int(kv.value))
+    if most > 1:
+        out.append(f"two sources on {topics.MOTOR_STATE.name}: the monitor counted {most} "
+                   "publishers while recording")
+    return out
+
+
 def _motor_states(bag: Bag) -> tuple[list[MotorState], int]:
     states, bad = [], 0
     for _, msg in bag.get(topics.MOTOR_STATE.name):
@@ -203,6 +231,7 @@ def analyse(bag: Bag, platform: Platform, model_source: str = "",
     states, bad_states = _motor_states(bag)
     if bad_states:
         problems.append(f"{bad_states} motor_state message(s) do not fit the contract")
+    problems += _source_problems(bag)
     transitions, bad_tr = _transitions(bag)
     if bad_tr:
         problems.append(f"{bad_tr} jump_phase message(s) do not fit the contract")

@@ -9,9 +9,14 @@ CDR bytes (no re-serialisation; header stamps stay as recorded), each topic on a
 its own type with the contract QoS (other topics: the QoS recorded in the bag, else reliable,
 volatile, depth 10). --delay waits for subscribers to discover the publishers before the first
 message; --linger keeps the publishers (latched topics) alive after the last one.
-To re-run the monitor on a bag: replay BAG --topics /evrr/motor_state /evrr/current_command
-/evrr/jump_phase (the monitor publishes the rest itself).
-Exit codes: 0 done, 2 bad input (not a bag, unknown topic, bad option), 1 failure.
+Command topics (/evrr/current_command, /evrr/drive_request, /evrr/jump_command) move a drive:
+they are left out unless --commands is given, and even then refused (exit 2, before the first
+message) when a driver is live on the domain (a /evrr/motor_state publisher that is not this
+replay, seen after --delay of discovery).
+To re-run the monitor on a bag: replay BAG --topics /evrr/motor_state /evrr/jump_phase
+(the monitor publishes the rest itself; add /evrr/current_command --commands for its counts).
+Exit codes: 0 done, 2 bad input (not a bag, unknown topic, bad option, commands onto a live
+driver), 1 failure.
 """
 
 from __future__ import annotations
@@ -29,6 +34,11 @@ from typing import Any
 EXIT_OK = 0
 EXIT_RUNTIME = 1
 EXIT_BAD_INPUT = 2
+
+
+# What a driver or controller acts on: never replayed without --commands.
+COMMAND_TOPICS = ("/evrr/current_command", "/evrr/drive_request", "/evrr/jump_command")
+DRIVER_STREAM = "/evrr/motor_state"  # a publisher of it (not ours) = a live driver
 
 
 @dataclass
@@ -55,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="longest wait for --wait-for-subscribers, s")
     p.add_argument("--linger", type=float, default=0.5,
                    help="seconds to stay up after the last message")
+    p.add_argument("--commands", action="store_true",
+                   help="also republish the command topics (" + ", ".join(COMMAND_TOPICS)
+                   + "); refused while a driver is live on the domain")
     return p
 
 
@@ -117,13 +130,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BagReadError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    # --topics and --exclude alike: a misspelt name is refused, not silently ignored (an
+    # --exclude that names nothing would replay the very topic it was meant to keep out).
+    for option, asked in (("--topics", args.topics or []), ("--exclude", args.exclude)):
+        unknown = sorted(set(asked) - set(bag.topics))
+        if unknown:
+            print(f"error: {option}: topic(s) {', '.join(unknown)} not in the bag; it holds: "
+                  f"{', '.join(sorted(bag.topics))}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     names = set(bag.topics) if args.topics is None else set(args.topics)
-    unknown = sorted(names - set(bag.topics))
-    if unknown:
-        print(f"error: topic(s) {', '.join(unknown)} not in the bag; it holds: "
-              f"{', '.join(sorted(bag.topics))}", file=sys.stderr)
-        return EXIT_BAD_INPUT
     names -= set(args.exclude)
+    commands = sorted(names & set(COMMAND_TOPICS))
+    if commands and not args.commands:
+        if args.topics is not None and set(args.topics) & set(COMMAND_TOPICS):
+            print(f"error: --topics {', '.join(commands)}: command topics move a drive; "
+                  "add --commands to replay them (refused while a driver is live)",
+                  file=sys.stderr)
+            return EXIT_BAD_INPUT
+        print(f"note: command topics not replayed: {', '.join(commands)} (--commands to "
+              "include them)", file=sys.stderr)
+        names -= set(commands)
+        commands = []
     for p in bag.problems:
         print(f"note: {p}", file=sys.stderr)
 
@@ -171,10 +198,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                     return
                 time.sleep(0.02)
 
+        def _live_driver(self) -> int:
+            ours = 1 if DRIVER_STREAM in self.pubs else 0
+            return self.count_publishers(DRIVER_STREAM) - ours
+
         def _play(self) -> None:
             try:
                 self._wait_for_subscribers()
                 if self._stop.wait(args.delay):
+                    return
+                if commands and self._live_driver() > 0:
+                    print(f"error: --commands: a driver is live on this ROS domain (a "
+                          f"{DRIVER_STREAM} publisher besides this replay): replaying "
+                          f"{', '.join(commands)} would command its drive; nothing was "
+                          "published", file=sys.stderr, flush=True)
+                    self.request_exit(EXIT_BAD_INPUT)
                     return
                 start = time.monotonic()
                 t_first = messages[0].log_time_ns if messages else 0

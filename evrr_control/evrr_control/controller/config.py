@@ -225,9 +225,12 @@ def validate_config(cfg: JumpConfig, platform: Platform | None = None,
     if platform is not None:
         _check_against_platform(cfg, platform, need)
 
+    if len(problems) == 1:  # on one line: a reader of only the first line gets the reason
+        raise ParameterConfigError(f"{where}: invalid jump controller parameter: {problems[0]}")
     if problems:
         raise ParameterConfigError(
-            f"{where}: invalid jump controller parameters:\n  - " + "\n  - ".join(problems)
+            f"{where}: invalid jump controller parameters ({len(problems)} problems):\n  - "
+            + "\n  - ".join(problems)
         )
 
 

@@ -40,6 +40,7 @@ from evrr_msgs_py.drive import (
 )
 from evrr_msgs_py.jump import JumpCommand, JumpPhase, PhaseTransition
 from evrr_msgs_py.lockstep import PermitPublisher
+from evrr_msgs_py.node_help import ParamSection, help_requested, print_node_help, summary_of
 from evrr_msgs_py.params import declare_parameters
 from evrr_msgs_py.runtime import EXECUTORS, EvrrNode, run_node
 from evrr_msgs_py.sched import raise_threads, restore_threads
@@ -58,8 +59,9 @@ from rclpy.duration import Duration
 
 from evrr_msgs_py import qos
 
+from ..platform_params import model_help_section
 from ..recording.recorder import CdrTemplate, serialize_for_bag
-from .config import NODE_NAME
+from .config import CONTROLLER_PARAM_SPECS, NODE_NAME, PROCESS_PARAM_SPECS
 from .core import StepOutput, make_cycle_hook
 from .factory import ALL_PARAM_SPECS, build_state_machine
 
@@ -255,8 +257,30 @@ class JumpControllerNode(EvrrNode):
             self.get_logger().info(text)
 
 
+def controller_help_section() -> ParamSection:
+    return ParamSection("parameters of jump_controller (config/jump_controller.yaml; the "
+                        "README's \"jump_controller\" table)",
+                        [*CONTROLLER_PARAM_SPECS, *PROCESS_PARAM_SPECS])
+
+
+HELP_SUMMARY = (
+    f"{summary_of(__doc__)}\n\nTakes /evrr/jump_command (position | start | abort | reset): "
+    "'position' enables the drive and moves the knee to q2_0 (READY), 'start' fires the burst "
+    "(Iq = iq_peak) up to take-off detection, then flight PD and landing; with auto_start: "
+    "true it positions and jumps by itself. Answers every /evrr/motor_state with a "
+    "/evrr/current_command; every phase transition on /evrr/jump_phase.")
+EXECUTOR_HELP = ("rclpy executor (default events: rclpy's EventsExecutor, the lowest state -> "
+                 "command latency); before --ros-args")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv if argv is None else argv)
+    if help_requested(args):  # before anything touches ROS: --help never starts the node
+        return print_node_help(
+            NODE_NAME, HELP_SUMMARY, [controller_help_section(), model_help_section()],
+            options=[(f"--executor {{{','.join(EXECUTORS)}}}", EXECUTOR_HELP)],
+            example=f"{NODE_NAME} --ros-args --params-file config/platform_1dof.yaml "
+                    "--params-file config/jump_controller.yaml -p jump_controller:q2_0:=-2.0")
     parser = argparse.ArgumentParser(prog="jump_controller", add_help=False)
     # EventsExecutor: lower overhead than the SingleThreadedExecutor (a test node's round trip
     # state -> command, median 0.6-1.0 ms vs 1.0-1.1 ms on this machine; p99 ~5 ms for both).

@@ -2,7 +2,7 @@
 and its sensitivity to r and S0 (the paper's parameter-sensitivity figure), as a table, a JSON
 file and a PNG.
 
-    mechanism_explorer --r-mm 47 --s0-mm 150 --lead-mm 10 --dtheta-deg 0 \\
+    mechanism_explorer --r-mm 47 --s0-mm 259 --lead-mm 10 --dtheta-deg 0 \\
         --sweep-r-mm 25,35,47,60,75 --sweep-s0-mm 100,150,200,250 --out-dir results/explorer
 
 Exit codes: 0 done, 2 bad input (named option and allowed range), 1 failure writing outputs.
@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model import BallScrewCrank, BallScrewParams, ModelParameterError
+from ..model.params import platform_mechanism
 from .report import write_json
 from .study import DEG, MM
 
@@ -100,11 +101,18 @@ def plot(flexion_deg: np.ndarray, groups: dict[str, list[Curve]], path: Path) ->
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mechanism_explorer", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--r-mm", type=float, default=47.0, help="crank length r (default 47)")
-    p.add_argument("--s0-mm", type=float, default=150.0, help="frame offset S0 (default 150)")
-    p.add_argument("--lead-mm", type=float, default=10.0, help="screw lead Q (default 10)")
-    p.add_argument("--dtheta-deg", type=float, default=0.0,
-                   help="assembly offset delta_theta, in [-90, 90] (default 0)")
+    # Defaults: the platform's mechanism (evrr_model.md §7; config/platform_1dof.yaml's
+    # model.ball_screw.*), from the model's preset rather than literals that can drift.
+    plat = platform_mechanism()
+    p.add_argument("--r-mm", type=float, default=round(plat.r / MM, 6),
+                   help="crank length r (default: the platform's, %(default)g)")
+    p.add_argument("--s0-mm", type=float, default=round(plat.S0 / MM, 6),
+                   help="frame offset S0 (default: the platform's, %(default)g)")
+    p.add_argument("--lead-mm", type=float, default=round(plat.Q / MM, 6),
+                   help="screw lead Q (default: the platform's, %(default)g)")
+    p.add_argument("--dtheta-deg", type=float, default=round(plat.delta_theta / DEG, 6),
+                   help="assembly offset delta_theta, in [-90, 90] (default: the platform's, "
+                        "%(default)g)")
     p.add_argument("--sweep-r-mm", default="25,35,47,60,75", help="r values for the r sweep")
     p.add_argument("--sweep-s0-mm", default="100,150,200,250",
                    help="S0 values for the S0 sweep")

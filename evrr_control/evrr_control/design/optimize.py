@@ -19,24 +19,29 @@ Designs that cannot jump are counted with their reasons, never given a height.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TextIO
 
 import numpy as np
 from scipy import optimize as sciopt
-from tqdm import tqdm
 
 from ..model import BallScrewParams, FixedRatioParams
 from ..model.takeoff import status_reason
 from ..model.takeoff_batch import DesignBatch, simulate_jump_batch
-from .study import DesignStudy, GridRange
+from .study import DesignStudy, GridRange, check_work
 
 EVRR = "EVRR-K"
 FRR = "FRR-K"
 SCREEN_MARGIN = 1e-4  # m: float32 screening heights are within ~2e-5 m of float64
 SCREEN_MIN = 8  # designs re-simulated in float64 after a float32 screening, at least
+# The grid is simulated in slices of about this many design-steps (~1 s here), so progress and
+# its ETA come at least that often; slices of 4096-65536 designs cost no more than one batch.
+SLICE_WORK = 2**25
+SLICE_DESIGNS = (4096, 65536)
 
 
 @dataclass
@@ -111,6 +116,76 @@ class Simulator:
     def height(self, design: BallScrewParams | FixedRatioParams, q2_0: float) -> float:
         res = self.run(DesignBatch.from_params([design]), q2_0)
         return float(res["height"][0])
+
+
+# ------------------------------------------------------------------------------ progress
+class Progress:
+    """A phase's progress with elapsed time and an ETA from the rate so far, on stderr (never
+    stdout: the table and JSON path stay clean). One line per update; on a terminal the line
+    is rewritten in place."""
+
+    def __init__(self, label: str, total: int, unit: str, *, enabled: bool = True,
+                 stream: TextIO | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.label, self.total, self.unit = label, max(0, int(total)), unit
+        self.enabled = enabled and self.total > 0
+        self.stream = stream if stream is not None else sys.stderr
+        self.clock = clock
+        self.done = 0
+        self.t0 = clock()
+        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        if self.enabled:
+            self._write(f"optimize: {label}: 0/{self.total} {unit}, ETA after the first update")
+
+    def update(self, n: int) -> None:
+        self.done = min(self.total, self.done + int(n))
+        if not self.enabled:
+            return
+        elapsed = self.clock() - self.t0
+        left = self.total - self.done
+        eta = elapsed / self.done * left if self.done else math.inf
+        self._write(f"optimize: {self.label}: {self.done}/{self.total} {self.unit} "
+                    f"({100.0 * self.done / self.total:.0f} %), {format_duration(elapsed)} "
+                    f"elapsed, ETA {format_duration(eta)}")
+
+    def close(self) -> None:
+        if self.enabled and self._tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+    def __enter__(self) -> Progress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _write(self, line: str) -> None:
+        self.stream.write(f"\r{line}\x1b[K" if self._tty else line + "\n")
+        self.stream.flush()
+
+
+def format_duration(seconds: float) -> str:
+    """1.2 s, 3 min 20 s, 2 h 05 min; '?' when not known."""
+    if not math.isfinite(seconds):
+        return "?"
+    if seconds < 60.0:
+        return f"{seconds:.1f} s"
+    m, sec = divmod(round(seconds), 60)
+    if m < 60:
+        return f"{m} min {sec:02d} s"
+    h, m = divmod(m, 60)
+    return f"{h} h {m:02d} min"
+
+
+def slice_designs(study: DesignStudy) -> int:
+    """Designs per grid slice: about SLICE_WORK design-steps, within SLICE_DESIGNS."""
+    lo, hi = SLICE_DESIGNS
+    return int(min(hi, max(lo, SLICE_WORK // study.time_steps)))
+
+
+def _slice(designs: DesignBatch, start: int, stop: int) -> DesignBatch:
+    return DesignBatch(designs.kind, *(getattr(designs, a)[start:stop]
+                                       for a in ("r", "S0", "Q", "delta_theta", "k")))
 
 
 def evrr_grid(study: DesignStudy) -> DesignBatch:
@@ -264,28 +339,38 @@ def _refined(sim: Simulator, study: DesignStudy, start: DesignOutcome,
 # ------------------------------------------------------------------------------ the study
 def run_study(study: DesignStudy, *, refine: bool | None = None, progress: bool = False
               ) -> StudyResult:
-    """Grid (+ refinement) for both types at every initial angle of the study."""
+    """Grid (+ refinement) for both types at every initial angle of the study.
+
+    StudyError, before any simulation, if the work exceeds the study's limits (check_work).
+    progress: per-slice progress lines with an ETA on stderr (Progress)."""
+    do_refine = study.refine if refine is None else refine
+    check_work(study, do_refine)
     t_start = time.perf_counter()
     sim = Simulator(study)
     angles = np.asarray(study.initial_angles)
     n_a = angles.size
     grids = {EVRR: evrr_grid(study), FRR: frr_grid(study)}
     screened = study.screening_dtype == "float32"
+    dtype = np.float32 if screened else np.float64
+    per_slice = slice_designs(study)
     results: dict[str, dict[str, np.ndarray]] = {}
     for kind, designs in grids.items():
-        n = len(designs)
+        n = len(designs) * n_a
         all_designs = _tile(designs, n_a)
-        q2_0 = np.repeat(angles, n)
-        with tqdm(total=n * n_a, desc=f"{kind} grid", unit="design", disable=not progress,
-                  leave=False) as bar:
-            results[kind] = sim.run(all_designs, q2_0, progress=bar.update,
-                                    dtype=np.float32 if screened else np.float64)
+        q2_0 = np.repeat(angles, len(designs))
+        parts = []
+        with Progress(f"{kind} grid (up to {study.time_steps} time steps each)", n, "designs",
+                      enabled=progress) as bar:
+            for a in range(0, n, per_slice):
+                b = min(n, a + per_slice)
+                parts.append(sim.run(_slice(all_designs, a, b), q2_0[a:b], dtype=dtype))
+                bar.update(b - a)
+        results[kind] = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     t_grid = time.perf_counter()
 
-    do_refine = study.refine if refine is None else refine
     per_angle: list[AngleResult] = []
-    with tqdm(total=2 * n_a, desc="refinement", disable=not (progress and do_refine),
-              leave=False) as bar:
+    with Progress("refinement", 2 * n_a if do_refine else 0, "refinements",
+                  enabled=progress) as bar:
         for a, q2_0 in enumerate(angles):
             out: dict[str, DesignOutcome] = {}
             cannot: dict[str, dict[str, int]] = {}
@@ -296,10 +381,10 @@ def run_study(study: DesignStudy, *, refine: bool | None = None, progress: bool 
             evrr, frr = out[EVRR], out[FRR]
             if do_refine and evrr.can_jump:
                 evrr = refine_evrr(sim, study, evrr)
-            bar.update()
+            bar.update(1)
             if do_refine and frr.can_jump:
                 frr = refine_frr(sim, study, frr)
-            bar.update()
+            bar.update(1)
             per_angle.append(AngleResult(float(q2_0), out[EVRR], out[FRR], evrr, frr, cannot))
     t_end = time.perf_counter()
     return StudyResult(study, per_angle,

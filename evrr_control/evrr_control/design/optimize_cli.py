@@ -4,8 +4,10 @@ write a JSON file and PNG plots of the best designs.
     optimize --study config/design_study_fullscale.yaml --out-dir results/design
     optimize --resolution r_mm=5,S0_mm=25 --no-refine      # a coarser, quicker study
 
-Exit codes: 0 done, 2 bad input (study file, option; reported before any simulation runs),
-1 failure while writing the outputs.
+Exit codes: 0 done, 2 bad input (study file, option, or more work than the limits of
+evrr_control.design.study allow: grid designs x time steps, refinement time steps; reported
+before any simulation runs), 1 failure while writing the outputs. Progress and its ETA go to
+stderr (--no-progress: none).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 from ..model import ModelParameterError
 from .optimize import run_study
 from .report import format_table, result_to_dict, write_json
-from .study import RESOLUTION_KEYS, StudyError, load_study
+from .study import RESOLUTION_KEYS, StudyError, check_work, load_study
 
 DEFAULT_STUDY = Path("config/design_study_fullscale.yaml")
 
@@ -58,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
                         + ", ".join(RESOLUTION_KEYS))
     p.add_argument("--no-refine", action="store_true", help="grid only")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress lines (elapsed time and ETA, on stderr)")
     return p
 
 
@@ -73,12 +76,13 @@ def main(argv: list[str] | None = None) -> int:
         steps = parse_resolution(args.resolution)
         if steps:
             study = study.with_resolution(steps)
+        refine = False if args.no_refine else None
+        check_work(study, study.refine if refine is None else refine)  # before any simulation
     except ModelParameterError as err:
         print(f"optimize: error: {err}", file=sys.stderr)
         return 2
 
-    result = run_study(study, refine=False if args.no_refine else None,
-                       progress=not args.no_progress)
+    result = run_study(study, refine=refine, progress=not args.no_progress)
     print(format_table(result))
     try:
         json_path = write_json(result_to_dict(result), args.out_dir / f"design_{study.name}.json")

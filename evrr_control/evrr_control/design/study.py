@@ -18,7 +18,9 @@ evrr_model.md §8):
 
 RANGE = {min: a, max: b, step: s}: the grid a, a + s, ... up to b (b included when it falls on
 the grid); a = b is a one-point grid.  Every error is a StudyError naming the file and the
-field, with the allowed range.
+field, with the allowed range.  simulation.dt_s is in [1e-5, 1e-2] s, and the work is bounded
+before anything runs: grid designs x time steps (t_max_s / dt_s) <= MAX_GRID_WORK, and, when the
+refinement runs, its evaluations x time steps <= MAX_REFINE_WORK (check_work).
 """
 
 from __future__ import annotations
@@ -42,7 +44,12 @@ from ..model.takeoff import DEFAULT_TAKEOFF_ANGLE, STANDARD_GRAVITY
 
 MM = 1e-3
 DEG = math.pi / 180.0
-MAX_GRID_DESIGNS = 2_000_000  # per type, all initial angles together: ~2 min of batch time
+MAX_GRID_DESIGNS = 2_000_000  # per type, all initial angles together (memory)
+# The work, counted as if no design took off before t_max (the bound a run can reach):
+MAX_GRID_WORK = 4_000_000_000  # grid designs x time steps: ~2 min of batch time (2-core machine)
+MAX_REFINE_WORK = 200_000_000  # refinement time steps (scalar loop, ~12 us each): ~40 min at most
+DT_RANGE_S = (1e-5, 1e-2)  # simulation.dt_s: below 1e-5 s H no longer changes (RK4 at 5e-4 s
+                           # is within 1 mm), above 1e-2 s the stance is a handful of steps
 
 STUDY_KEYS = ("name", "leg", "motor", "screw_lead_mm", "initial_angles_rad", "evrr", "frr",
               "simulation", "refine")
@@ -108,6 +115,27 @@ class DesignStudy:
     @property
     def frr_grid_size(self) -> int:
         return len(self.k)
+
+    @property
+    def time_steps(self) -> int:
+        """Integration steps of one simulation that runs to t_max (as model.takeoff_batch)."""
+        return math.ceil(self.t_max / self.dt - 1e-9)
+
+    @property
+    def grid_designs(self) -> int:
+        """Grid designs simulated: both types at every initial angle."""
+        return (self.evrr_grid_size + self.frr_grid_size) * len(self.initial_angles)
+
+    @property
+    def grid_work(self) -> int:
+        """Grid designs x time steps: the grid's cost if no design took off before t_max."""
+        return self.grid_designs * self.time_steps
+
+    def refine_work(self, refine: bool | None = None) -> int:
+        """Refinement time steps at most (every evaluation to t_max); 0 without refinement."""
+        if not (self.refine if refine is None else refine):
+            return 0
+        return self.max_evaluations * 2 * len(self.initial_angles) * self.time_steps
 
     def with_resolution(self, steps: Mapping[str, float]) -> DesignStudy:
         """A copy with new grid steps, given in the file's units (r_mm, S0_mm, delta_theta_deg,
@@ -182,8 +210,9 @@ def parse_study(data: Any, source: str = "<study>") -> DesignStudy:
     q2_to = _real("simulation.takeoff_angle_rad",
                   sim.get("takeoff_angle_rad", DEFAULT_TAKEOFF_ANGLE), source)
     g = _real("simulation.gravity_m_s2", sim.get("gravity_m_s2", STANDARD_GRAVITY), source)
-    if not 0.0 < dt <= 0.01:
-        raise StudyError("simulation.dt_s", dt, "in (0, 0.01] s", source)
+    if not DT_RANGE_S[0] <= dt <= DT_RANGE_S[1]:
+        raise StudyError("simulation.dt_s", dt, f"in [{DT_RANGE_S[0]:g}, {DT_RANGE_S[1]:g}] s",
+                         source)
     if not dt < t_max <= 10.0:
         raise StudyError("simulation.t_max_s", t_max, f"in ({dt:g}, 10] s (> dt_s)", source)
     if not -math.pi < q2_to < 0.0:
@@ -301,3 +330,42 @@ def _check_grid_size(study: DesignStudy) -> None:
     if frr > MAX_GRID_DESIGNS:
         raise StudyError("frr.k (grid size)", frr, f"<= {MAX_GRID_DESIGNS} designs",
                          study.source)
+    # The number of time steps multiplies the cost: a fine dt_s on a grid that is fine at the
+    # default step would never finish.
+    if study.grid_work > MAX_GRID_WORK:
+        designs, steps = study.grid_designs, study.time_steps
+        dt_min = _ceil3(study.t_max / max(1, MAX_GRID_WORK // designs))
+        raise StudyError(
+            "simulation.dt_s", study.dt,
+            f">= {dt_min:g} s for this grid: {designs} grid designs x {steps} time steps "
+            f"(simulation.t_max_s / simulation.dt_s) = {study.grid_work:.3g} design-steps, "
+            f"over the limit of {MAX_GRID_WORK:.3g}; raise simulation.dt_s, lower "
+            "simulation.t_max_s or coarsen the evrr/frr grid steps", study.source)
+
+
+def check_work(study: DesignStudy, refine: bool | None = None) -> None:
+    """StudyError unless the grid and the refinement (if it runs) fit their work limits;
+    the refinement is checked here, not when loading, since --no-refine can switch it off."""
+    _check_grid_size(study)
+    work = study.refine_work(refine)
+    if work <= MAX_REFINE_WORK:
+        return
+    n_a, steps = len(study.initial_angles), study.time_steps
+    max_eval = MAX_REFINE_WORK // (2 * n_a * steps)
+    how = (f"{study.max_evaluations} evaluations x 2 types x {n_a} initial angles x {steps} "
+           f"time steps = {work:.3g}, over the limit of {MAX_REFINE_WORK:.3g} refinement "
+           "time steps; lower refine.max_evaluations, raise simulation.dt_s, or switch the "
+           "refinement off (refine.enabled: false, or optimize --no-refine)")
+    if max_eval >= 1:
+        raise StudyError("refine.max_evaluations", study.max_evaluations,
+                         f"an integer in [1, {max_eval}] with simulation.dt_s = {study.dt:g} "
+                         f"s: {how}", study.source)
+    dt_min = _ceil3(study.t_max / max(1, MAX_REFINE_WORK // (2 * n_a)))
+    raise StudyError("simulation.dt_s", study.dt, f">= {dt_min:g} s for the refinement: {how}",
+                     study.source)
+
+
+def _ceil3(x: float) -> float:
+    """x rounded up to 3 significant digits: a printed lower bound that is itself allowed."""
+    scale = 10.0 ** (math.floor(math.log10(x)) - 2)
+    return math.ceil(x / scale - 1e-9) * scale

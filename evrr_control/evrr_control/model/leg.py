@@ -19,13 +19,49 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from fractions import Fraction
 from types import ModuleType
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .mechanism import Value, is_scalar
 from .params import LegParams
+
+
+class PlantCoefficients(NamedTuple):
+    """Leg.plant_coefficients(): the leg's plant terms as polynomials in e = 1 + cos(q2)."""
+
+    L12: float  # l1 l2
+    H0: float  # h^2 = H0 + H1 e
+    H1: float
+    P0: float  # P = P0 + Ps e
+    Ps: float
+    K1: float  # Ps + m3 L12
+    K2: float  # K1 + Ps
+    m3: float
+    N0: float  # N = N0 + N1 e + N2 e^2 + N3 e^3
+    N1: float
+    N2: float
+    N3: float
+
+
+def _poly_mul(a: list[Fraction], b: list[Fraction]) -> list[Fraction]:
+    out = [Fraction(0)] * (len(a) + len(b) - 1)
+    for i, x in enumerate(a):
+        for j, y in enumerate(b):
+            out[i + j] += x * y
+    return out
+
+
+def _poly_add(a: list[Fraction], b: list[Fraction]) -> list[Fraction]:
+    n = max(len(a), len(b))
+    return [(a[i] if i < len(a) else 0) + (b[i] if i < len(b) else 0) for i in range(n)]
+
+
+def _poly_scale(k: Fraction, a: list[Fraction]) -> list[Fraction]:
+    return [k * x for x in a]
 
 
 class Leg:
@@ -216,6 +252,48 @@ class Leg:
             return ycom, J, Jp, h, hp, m_link, dm_link
 
         return terms
+
+    def plant_coefficients(self) -> PlantCoefficients:
+        """The same quantities as make_plant_terms, as constants of polynomials in
+        e = 1 + cos(q2), for the plant's fused right-hand side (PlatformPlant).
+
+        With dH/de, d^2/de^2 written out (de/dq2 = -sin q2):  H = h^2 = H0 + H1 e,
+        P = P0 + Ps e (P as in make_plant_terms), M y_CoM = f(e) = (P + m3 H)/h,
+        f'(e) = (K1 - L12 P/H)/h, f''(e) = -L12 (K2 - 3 L12 P/H)/(h H), so
+        M J = -sin(q2) f', M J' = sin(q2)^2 f'' - cos(q2) f', h' = -L12 sin(q2)/h;
+        m_link = N(e)/H^2 with the cubic N(e) = N0 + N1 e + N2 e^2 + N3 e^3 and
+        dm_link/dq2 = sin(q2) (4 L12 N/H - N'(e))/H^2.
+
+        Why e and not cos(q2): for l1 = l2, H, P and N vanish at full flexion (e -> 0); in e
+        their constant terms are exactly zero, so they keep full relative precision there
+        (1 + cos q2 is exact for cos q2 <= -0.5), where a cubic in cos(q2) cancels (a relative
+        error of 1e-14 in N at q2 = -2.8).  The coefficients are computed exactly (fractions)
+        from the leg's floats and rounded once.
+        """
+        F = Fraction
+        l1, l2, a1, a2 = F(self.l1), F(self.l2), F(self.a1), F(self.a2)
+        m1, m2, m3, i1, i2 = F(self.m1), F(self.m2), F(self.m3), F(self.i1), F(self.i2)
+        L12 = l1 * l2
+        d21 = l2 - l1
+        A1 = m1 * a1 * a1 + i1 + m2 * l1 * l1
+        A2 = m2 * a2 * a2 + i2
+        c_uu, c_vv = A1 * l2 * l2, A2 * l1 * l1
+        c_uv, c_ss = 2 * m2 * l1 * a2 * L12, m3 * L12 * L12
+        B1, B2 = m1 * a1 + m2 * l1, m2 * a2
+        # make_plant_terms' u, v, cos, sin^2 and H as polynomials in e (lowest power first)
+        u, v, c = [d21, l1], [-d21, l2], [F(-1), F(1)]
+        s2, H = [F(0), F(2), F(-1)], [d21 * d21, 2 * L12]
+        N = _poly_add(_poly_add(_poly_scale(c_uu, _poly_mul(u, u)),
+                                _poly_scale(c_vv, _poly_mul(v, v))),
+                      _poly_add(_poly_scale(-c_uv, _poly_mul(c, _poly_mul(u, v))),
+                                _poly_scale(c_ss, _poly_mul(s2, H))))
+        N += [F(0)] * (4 - len(N))
+        P = _poly_add(_poly_scale(B1, v), _poly_scale(B2, u))
+        K1 = P[1] + m3 * L12
+        return PlantCoefficients(
+            L12=float(L12), H0=float(H[0]), H1=float(H[1]), P0=float(P[0]), Ps=float(P[1]),
+            K1=float(K1), K2=float(K1 + P[1]), m3=float(m3),
+            N0=float(N[0]), N1=float(N[1]), N2=float(N[2]), N3=float(N[3]))
 
     def __repr__(self) -> str:
         return f"Leg({self.params!r})"

@@ -152,6 +152,12 @@ class BallScrewCrank:
         L = np.sqrt(self._A - self._B * co)
         return self._c * 0.5 * self._B * (co / L - 0.5 * self._B * s * s / L**3)
 
+    @property
+    def stroke_law(self) -> tuple[float, float, float, float]:
+        """(A, B, c, delta_theta): L^2 = A - B cos(q2 + pi - delta_theta), k = c dL/dq2 with
+        c = 2 pi / Q.  The plant inlines k and k' from these in its 1 kHz right-hand side."""
+        return self._A, self._B, self._c, self._delta
+
     def ratio_and_derivative(self, q2: float) -> tuple[float, float]:
         """Scalar (k, dk/dq2) in one pass (used by the plant's inner loop)."""
         th = q2 + math.pi - self._delta

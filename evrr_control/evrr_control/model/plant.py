@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 from .errors import ModelParameterError
 from .leg import Leg
-from .mechanism import Transmission, make_transmission
+from .mechanism import FixedRatio, Transmission, make_transmission
 from .motor import MotorModel
 from .params import PLATFORM_1DOF, PlantParams, _positive, check_knee_angle
 
@@ -105,7 +105,7 @@ class PlatformPlant:
         self._k_hs = params.hard_stop_stiffness
         self._d_hs = params.hard_stop_damping
         self._e = params.ground_restitution
-        self._accel = self._build_accel()
+        self._accel, self._stance_qdd, self._kin = self._build_accel()
         self.reset(q2_0)
 
     @classmethod
@@ -117,22 +117,78 @@ class PlatformPlant:
                    params if params is not None else PLATFORM_1DOF["plant"](), dt, q2_0)
 
     # -- dynamics ---------------------------------------------------------------------------
-    def _build_accel(self) -> Callable[[float, float, float, float, bool],
-                                        tuple[float, float, float, float]]:
-        """The right-hand side as a closure over constants (cheaper than attribute loads)."""
-        terms, ratio = self._terms, self._ratio
-        M, Mg, Jr = self._M, self._Mg, self._Jr
+    def _build_accel(self) -> tuple[Callable[[float, float, float, float, bool],
+                                             tuple[float, float, float, float]],
+                                    Callable[[float, float, float], float],
+                                    Callable[[float], tuple[float, float, float, float]]]:
+        """The right-hand side as closures over constants: (accel, stance_qdd, kin).
+
+        Fused for the 1 kHz path: the leg's terms as polynomials in e = 1 + cos q2
+        (Leg.plant_coefficients) and, for a ball screw on a crank (stroke_law) or a fixed
+        ratio, k and k' inlined, so an evaluation is one cos, one sin, two sqrt and ~70 float
+        operations with no call or tuple in between (the calls into Leg.make_plant_terms and
+        ratio_and_derivative, and the quantities the caller drops, were ~2/3 of the cost).
+        Other transmissions are called (ratio_and_derivative or ratio/ratio_derivative).
+        stance_qdd is accel's stance q2_dd alone (no J', no ground force: the RK4 stages
+        need neither); the two must stay the same formulas.  kin gives the reported
+        kinematics (PlantState).
+        """
+        co = self.leg.plant_coefficients()
+        L12, H0, H1, P0, Ps, K1, K2 = co.L12, co.H0, co.H1, co.P0, co.Ps, co.K1, co.K2
+        N0, N1, N2, N3 = co.N0, co.N1, co.N2, co.N3
+        dN2, dN3 = 2.0 * N2, 3.0 * N3  # N'(e) = N1 + dN2 e + dN3 e^2
+        T0, Ts = L12 * P0, L12 * Ps  # L12 P = T0 + Ts e
+        nL12, L4 = -L12, 4.0 * L12
+        ratio = self._ratio
+        law = getattr(self.transmission, "stroke_law", None)
+        crank = law is not None
+        fixed = not crank and isinstance(self.transmission, FixedRatio)
+        k_fixed = self.transmission.k if fixed else 0.0
+        A = B = C1 = nC1 = C2 = cd = sd = 0.0
+        rotated = False
+        if crank:
+            # th = q2 + pi - delta: sin th = -sin(q2 - delta), cos th = -cos(q2 - delta);
+            # k = c (B/2) sin th / L, k' = c (B/2) (cos th / L - (B/2) sin^2 th / L^3).
+            A, B, c_mot, delta = law
+            C1 = c_mot * 0.5 * B
+            nC1, C2 = -C1, C1 * 0.5 * B
+            cd, sd, rotated = math.cos(delta), math.sin(delta), delta != 0.0
+        M, Mg, Jr, Jr2 = self._M, self._Mg, self._Jr, 2.0 * self._Jr
+        g, m3, inv_m = self.params.g, co.m3, 1.0 / self._M
         eta, inv_eta = self._eta, self._inv_eta
         cv, cc, v_eps = self._cv, self._cc, self._v_eps
         q_min, q_max, k_hs, d_hs = self._q_min, self._q_max, self._k_hs, self._d_hs
+        cos, sin, sqrt = math.cos, math.sin, math.sqrt
 
         def accel(q: float, qd: float, yad: float, tau_m: float,
                   flight: bool) -> tuple[float, float, float, float]:
             """(q2_dd, y_a_dd, ground force, joint torque from the motor) at one state."""
-            _, J, Jp, _, hp, m_link, dm_link = terms(q)
-            k, kp = ratio(q)
-            m = m_link + Jr * k * k
-            dm = dm_link + 2.0 * Jr * k * kp
+            cq = cos(q)
+            sq = sin(q)
+            e = 1.0 + cq
+            ih = 1.0 / sqrt(H0 + H1 * e)
+            iH = ih * ih
+            hp = nL12 * sq * ih
+            t = (T0 + Ts * e) * iH
+            g1 = ih * (K1 - t)  # M dy_CoM/de
+            MJ = -sq * g1
+            N = ((N3 * e + N2) * e + N1) * e + N0
+            iH2 = iH * iH
+            if crank:
+                if rotated:  # cos, sin of (q2 - delta)
+                    cth, sth = cq * cd + sq * sd, sq * cd - cq * sd
+                else:
+                    cth, sth = cq, sq
+                iL2 = 1.0 / (A + B * cth)
+                iL = sqrt(iL2)
+                k = nC1 * sth * iL
+                kp = -iL * (C1 * cth + C2 * sth * sth * iL2)
+            elif fixed:
+                k, kp = k_fixed, 0.0
+            else:
+                k, kp = ratio(q)
+            m = N * iH2 + Jr * k * k
+            dm = sq * iH2 * (L4 * N * iH - ((dN3 * e + dN2) * e + N1)) + Jr2 * k * kp
             tau_j = k * tau_m * (eta if tau_m * qd >= 0.0 else inv_eta)
             tau = tau_j
             if q < q_min:
@@ -145,17 +201,75 @@ class PlatformPlant:
                     tau += t_hs
             vh = yad + hp * qd  # hip vertical speed
             f_fr = -(cv * vh + cc * vh / (abs(vh) + v_eps))
-            MJ = M * J
             qd2 = qd * qd
-            fq = tau + f_fr * hp - Mg * J - 0.5 * dm * qd2
+            fq = tau + f_fr * hp - g * MJ - 0.5 * dm * qd2
+            MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1  # M dJ/dq2
             if not flight:
                 qdd = fq / m
-                return qdd, 0.0, MJ * qdd + M * Jp * qd2 + Mg - f_fr, tau_j
-            fy = f_fr - Mg - M * Jp * qd2
+                return qdd, 0.0, MJ * qdd + MJp * qd2 + Mg - f_fr, tau_j
+            fy = f_fr - Mg - MJp * qd2
             inv_det = 1.0 / (M * m - MJ * MJ)
             return (M * fq - MJ * fy) * inv_det, (m * fy - MJ * fq) * inv_det, 0.0, tau_j
 
-        return accel
+        def stance_qdd(q: float, qd: float, tau_m: float) -> float:
+            """accel(q, qd, 0, tau_m, False)[0], without what only the ground force needs."""
+            cq = cos(q)
+            sq = sin(q)
+            e = 1.0 + cq
+            ih = 1.0 / sqrt(H0 + H1 * e)
+            iH = ih * ih
+            hp = nL12 * sq * ih
+            N = ((N3 * e + N2) * e + N1) * e + N0
+            iH2 = iH * iH
+            if crank:
+                if rotated:
+                    cth, sth = cq * cd + sq * sd, sq * cd - cq * sd
+                else:
+                    cth, sth = cq, sq
+                iL2 = 1.0 / (A + B * cth)
+                iL = sqrt(iL2)
+                k = nC1 * sth * iL
+                kp = -iL * (C1 * cth + C2 * sth * sth * iL2)
+            elif fixed:
+                k, kp = k_fixed, 0.0
+            else:
+                k, kp = ratio(q)
+            tau = k * tau_m * (eta if tau_m * qd >= 0.0 else inv_eta)
+            if q < q_min:
+                t_hs = k_hs * (q_min - q) - d_hs * qd
+                if t_hs > 0.0:
+                    tau += t_hs
+            elif q > q_max:
+                t_hs = -k_hs * (q - q_max) - d_hs * qd
+                if t_hs < 0.0:
+                    tau += t_hs
+            vh = hp * qd
+            f_fr = -(cv * vh + cc * vh / (abs(vh) + v_eps))
+            return (tau + f_fr * hp + g * sq * ih * (K1 - (T0 + Ts * e) * iH)
+                    - 0.5 * (sq * iH2 * (L4 * N * iH - ((dN3 * e + dN2) * e + N1))
+                             + Jr2 * k * kp) * qd * qd) / (N * iH2 + Jr * k * k)
+
+        def kin(q: float) -> tuple[float, float, float, float]:
+            """(y_CoM above the foot, J, hip height above the foot, k) at q2."""
+            cq = cos(q)
+            sq = sin(q)
+            e = 1.0 + cq
+            H = H0 + H1 * e
+            ih = 1.0 / sqrt(H)
+            if crank:
+                if rotated:
+                    cth, sth = cq * cd + sq * sd, sq * cd - cq * sd
+                else:
+                    cth, sth = cq, sq
+                k = nC1 * sth / sqrt(A + B * cth)
+            elif fixed:
+                k = k_fixed
+            else:
+                k = ratio(q)[0]
+            return ((P0 + Ps * e + m3 * H) * ih * inv_m,
+                    -sq * ih * (K1 - (T0 + Ts * e) * ih * ih) * inv_m, H * ih, k)
+
+        return accel, stance_qdd, kin
 
     def _rk4_stance(self, q: float, qd: float, h: float, tau_m: float,
                     a1: float) -> tuple[float, float]:
@@ -188,6 +302,64 @@ class PlatformPlant:
                 qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4),
                 ya + s * (yad + 2.0 * yd2 + 2.0 * yd3 + yd4),
                 yad + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4))
+
+    def _stance_substeps(self, h: float, tau_m: float, n: int) -> int:
+        """Up to n stance substeps with the state in locals: _advance's stance branch (the
+        same arithmetic, so the same numbers) without its per-substep calls, tuples and
+        attribute traffic.  Stops before a substep in which the foot leaves the ground and
+        returns how many substeps are left: _advance takes that one from the same state
+        (its first stage is handed over in _k1) and locates the take-off."""
+        qdd, acc = self._stance_qdd, self._accel
+        q, qd = self._q, self._qd
+        if self._k1 is not None:
+            a1, fg0 = self._k1
+        else:
+            a1, _, fg0, _ = acc(q, qd, 0.0, tau_m, False)
+        hh = 0.5 * h
+        s = h / 6.0
+        while n and fg0 > 0.0:
+            q2, qd2 = q + hh * qd, qd + hh * a1
+            a2 = qdd(q2, qd2, tau_m)
+            q3, qd3 = q + hh * qd2, qd + hh * a2
+            a3 = qdd(q3, qd3, tau_m)
+            q4, qd4 = q + h * qd3, qd + h * a3
+            a4 = qdd(q4, qd4, tau_m)
+            q1 = q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qd4)
+            qd1 = qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            a_end, _, fg1, _ = acc(q1, qd1, 0.0, tau_m, False)
+            if fg1 <= 0.0:
+                break  # take-off inside this substep: _advance redoes it and locates it
+            q, qd, a1, fg0 = q1, qd1, a_end, fg1
+            n -= 1
+        self._q, self._qd = q, qd
+        self._k1 = (a1, fg0)
+        return n
+
+    def _flight_substeps(self, h: float, tau_m: float, n: int) -> int:
+        """Up to n flight substeps in locals, as _advance's flight branch; stops before the
+        substep that ends below the ground and returns how many are left (_advance redoes
+        that one and locates the touchdown)."""
+        acc = self._accel
+        q, qd, ya, yad = self._q, self._qd, self._ya, self._yad
+        hh = 0.5 * h
+        s = h / 6.0
+        while n:
+            a1, b1, _, _ = acc(q, qd, yad, tau_m, True)
+            q2, qd2, yd2 = q + hh * qd, qd + hh * a1, yad + hh * b1
+            a2, b2, _, _ = acc(q2, qd2, yd2, tau_m, True)
+            q3, qd3, yd3 = q + hh * qd2, qd + hh * a2, yad + hh * b2
+            a3, b3, _, _ = acc(q3, qd3, yd3, tau_m, True)
+            q4, qd4, yd4 = q + h * qd3, qd + h * a3, yad + h * b3
+            a4, b4, _, _ = acc(q4, qd4, yd4, tau_m, True)
+            ya1 = ya + s * (yad + 2.0 * yd2 + 2.0 * yd3 + yd4)
+            if ya1 < 0.0:
+                break
+            q, qd, ya, yad = (q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qd4),
+                              qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4), ya1,
+                              yad + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4))
+            n -= 1
+        self._q, self._qd, self._ya, self._yad = q, qd, ya, yad
+        return n
 
     def _touchdown(self, q: float, qd: float, yad: float) -> None:
         """Foot impulse at the ground; conserves the q2 momentum M J y_a_d + m q2_d."""
@@ -283,8 +455,13 @@ class PlatformPlant:
             self._k1 = None  # the cached first stage was computed with the old torque
         self._last_tau_m = tau_m
         h = self._h
-        for _ in range(self._n_sub):
-            self._advance(h, tau_m)
+        n = self._n_sub
+        while n:
+            # Substeps without a phase switch in locals; the one with a switch by _advance.
+            n = (self._stance_substeps if self._contact else self._flight_substeps)(h, tau_m, n)
+            if n:
+                self._advance(h, tau_m)
+                n -= 1
         self._t += self.dt
         self._state = self._make_state(tau_m)
         return self._state
@@ -294,25 +471,23 @@ class PlatformPlant:
         return self._state
 
     def _make_state(self, tau_m: float) -> PlantState:
-        q, qd, ya, yad = self._q, self._qd, self._ya, self._yad
-        ycom, J, _, h, _, _, _ = self._terms(q)
-        k, _ = self._ratio(q)
-        if self._contact:
-            _, _, f_g, tau_j = self._accel(q, qd, 0.0, tau_m, False)
+        q, qd, ya, yad, contact = self._q, self._qd, self._ya, self._yad, self._contact
+        ycom, J, h, k = self._kin(q)
+        tau_j = k * tau_m * (self._eta if tau_m * qd >= 0.0 else self._inv_eta)  # as accel
+        if contact:
+            # After a stance substep the cache holds accel's ground force at this very state
+            # (same inputs, same number): no evaluation of its own.
+            k1 = self._k1
+            f_g = k1[1] if k1 is not None else self._accel(q, qd, 0.0, tau_m, False)[2]
             if f_g < 0.0:
                 f_g = 0.0
         else:
             f_g = 0.0
-            tau_j = self._accel(q, qd, yad, tau_m, True)[3]
+        # positional: a keyword call of the 15-field dataclass costs twice as much
         return PlantState(
-            t=self._t, q2=q, q2_dot=qd,
-            theta_m=float(self.transmission.motor_angle(q)), omega_m=k * qd,
-            y_com=ya + ycom, y_com_dot=yad + J * qd, hip_height=ya + h,
-            in_contact=self._contact, ground_force=f_g,
-            phase=STANCE if self._contact else FLIGHT,
-            at_hard_stop=q < self._q_min or q > self._q_max,
-            foot_height=ya, foot_velocity=yad, joint_torque=tau_j,
-        )
+            self._t, q, qd, float(self.transmission.motor_angle(q)), k * qd, ya + ycom,
+            yad + J * qd, ya + h, contact, f_g, STANCE if contact else FLIGHT,
+            q < self._q_min or q > self._q_max, ya, yad, tau_j)
 
     def energy(self) -> float:
         """Total mechanical energy (J): links, torso and rotor kinetic energy, gravity, and the

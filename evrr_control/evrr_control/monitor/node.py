@@ -13,7 +13,8 @@ seen, from the samples stamped up to it: what arrives in which order on the two 
 not change it.
 
 With use_sim_time (the driver's lockstep clock) the monitor is a lockstep participant: its
-permit on /evrr/lockstep is the newest motor state it has recorded plus lockstep_lead_ms, and
+permit on /evrr/lockstep is how far it has recorded the driver's streams (the newest motor state,
+and no further than the newest ground truth of a simulated drive) plus lockstep_lead_ms, and
 it holds that permit while the bag writer has more than PERMIT_MAX_QUEUED messages queued. So
 the driver can never be more than the lead ahead of the recording: with 10 s of history in every writer and reader
 of the stream (qos.STATE_STREAM, subscription_depth), no sample can be overwritten before it
@@ -33,12 +34,14 @@ from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from evrr_msgs_py.drain import drain
 from evrr_msgs_py.drive import ContractError, CurrentCommand, MotorState
 from evrr_msgs_py.jump import JumpReport, PhaseTransition
 from evrr_msgs_py.knee import ComVelocity, JointPower, KneeState
 from evrr_msgs_py.lockstep import PermitPublisher
+from evrr_msgs_py.node_help import ParamSection, help_requested, print_node_help, summary_of
+from evrr_msgs_py.overrides import pre_node_value
 from evrr_msgs_py.params import ParameterConfigError, ParamSpec, declare_parameters
-from evrr_msgs_py.params_file import load_params_file, params_files_in
 from evrr_msgs_py.runtime import (
     EXECUTORS,
     EXIT_CONFIG_ERROR,
@@ -52,7 +55,7 @@ from rclpy.serialization import deserialize_message
 
 from evrr_msgs_py import topics
 
-from ..platform_params import MODEL_PARAM_SPECS, PREFIX, build_platform
+from ..platform_params import MODEL_PARAM_SPECS, PREFIX, build_platform, model_help_section
 from ..recording.mcap_bag import BagWriterError, McapBagWriter
 from ..recording.recorder import (
     BagRecorder,
@@ -138,6 +141,7 @@ class MonitorNode(EvrrNode):
         self._report_sent = False
         self._report_due_ns: int | None = None  # terminal transition waiting for its samples
         self._last_state_ns = -1
+        self._truth_writer_seen = False
         self.last_report: JumpReport | None = None
         self.bad_samples = 0
         self.commands = 0
@@ -170,11 +174,12 @@ class MonitorNode(EvrrNode):
         handlers = {topics.MOTOR_STATE.name: self._on_motor_state,
                     topics.CURRENT_COMMAND.name: self._on_command,
                     topics.JUMP_PHASE.name: self._on_phase}
-        for spec in INPUTS:
+        self._inputs = [
             self.create_subscription(spec.msg_type, spec.name,
                                      _RawInput(self, spec, handlers[spec.name]),
                                      recording_qos(topics.stream_qos(spec, self.lockstep), depth),
                                      raw=True)
+            for spec in INPUTS]
         self.create_timer(float(values["diagnostics_period"]), self._publish_diagnostics)
         self._permits: PermitPublisher | None = None
         if self.lockstep:
@@ -211,7 +216,8 @@ class MonitorNode(EvrrNode):
         others = [t for t in topics.ALL_TOPICS if t.name not in own]
         return BagRecorder(self, writer, others, depth_floor=int(values["subscription_depth"]),
                            message_info=values["executor"] != "events" and not self.lockstep,
-                           now_ns=self._now_ns, lockstep=self.lockstep)
+                           now_ns=self._now_ns, lockstep=self.lockstep,
+                           stamp_watch=(topics.SIM_TRUTH.name,) if self.lockstep else ())
 
     # -- lockstep -----------------------------------------------------------------------------
     def _update_permit(self) -> None:
@@ -220,7 +226,29 @@ class MonitorNode(EvrrNode):
         rec = self.recorder
         if rec is not None and rec.writer.queued > PERMIT_MAX_QUEUED:
             return
-        self._permits.permit(max(self._last_state_ns, 0) + self._lead_ns)
+        self._permits.permit(max(self.recorded_ns(), 0) + self._lead_ns)
+
+    def recorded_ns(self) -> int:
+        """How far the driver's streams are recorded: the newest motor state, and with a
+        simulated drive no further than the newest ground truth. The driver publishes both
+        each cycle, but this node takes them from two subscriptions in no fixed order: a
+        permit (and so the end of a run, lockstep_schedule.wait_recorded) on the motor state
+        alone could stop the pipeline with the last truth samples still unrecorded."""
+        newest = self._last_state_ns
+        rec = self.recorder
+        if rec is None or not self.lockstep:
+            return newest
+        truth = rec.newest_stamp_ns(topics.SIM_TRUTH.name)
+        if truth >= 0 or self._truth_published():
+            newest = min(newest, truth)
+        return newest
+
+    def _truth_published(self) -> bool:
+        """A sim_truth writer is in the graph (a simulated drive): its stream counts from
+        the first cycle, even before its first sample is recorded."""
+        if not self._truth_writer_seen:
+            self._truth_writer_seen = self.count_publishers(topics.SIM_TRUTH.name) > 0
+        return self._truth_writer_seen
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_motor_state(self, msg) -> None:
@@ -336,6 +364,13 @@ class MonitorNode(EvrrNode):
                 message = f"bag writer: {w.error!r}" if w.error else \
                     f"bag dropped {w.dropped} messages"
                 self._warn(message)
+        sources = self.count_publishers(topics.MOTOR_STATE.name)
+        values.append(KeyValue(key="motor_state_publishers", value=str(sources)))
+        if sources > 1:  # two pipelines (or a replay) on one domain: the bag mixes them
+            level = DiagnosticStatus.ERROR
+            message = (f"{sources} publishers on {topics.MOTOR_STATE.name}: this recording "
+                       "mixes two sources")
+            self._warn(message)
         status = DiagnosticStatus(level=level, name=DIAG_NAME, message=message,
                                   hardware_id=NODE_NAME, values=values)
         array = DiagnosticArray(status=[status])
@@ -350,6 +385,11 @@ class MonitorNode(EvrrNode):
 
     # -- shutdown -----------------------------------------------------------------------------
     def close(self) -> None:
+        # Everything already delivered first (the executor has stopped): the report and the
+        # bag then end where the run ended, however far behind this node was.
+        taken = drain(self._inputs + (self.recorder.subscriptions if self.recorder else []))
+        if taken:
+            self.get_logger().info(f"shutdown: took {taken} queued messages")
         if not self._report_sent and self.builder.sample_count > 0:
             self.publish_report()
         if self.recorder is not None:
@@ -382,27 +422,17 @@ class _RawInput:
         self.handler(msg)
 
 
-def _override_value(argv: Sequence[str], name: str, default: Any) -> Any:
-    """A parameter as the command line sets it (params files in order, then -p): the
-    executor has to be known before the node exists."""
-    value = default
-    for path in params_files_in(argv):
-        sections = load_params_file(path)
-        for key in ("/**", NODE_NAME, "/" + NODE_NAME):
-            if name in sections.get(key, {}):
-                value = sections[key][name]
-    for i, arg in enumerate(argv[:-1]):
-        if arg in ("-p", "--param"):
-            key, sep, text = argv[i + 1].partition(":=")
-            if sep and key == name:
-                value = text.strip().strip("'\"")
-    return value
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv if argv is None else argv)
+    if help_requested(args):  # before anything touches ROS: --help never starts the node
+        return print_node_help(
+            NODE_NAME, summary_of(__doc__, 2),
+            [ParamSection("parameters of monitor (config/monitor.yaml; the README's "
+                          "\"monitor\" table)", MONITOR_PARAM_SPECS), model_help_section()],
+            example=f"{NODE_NAME} --ros-args --params-file config/platform_1dof.yaml "
+                    "--params-file config/monitor.yaml -p monitor:bag_dir:=runs/my_bag")
     try:
-        executor = _override_value(args, "executor", _SPECS["executor"].default)
+        executor = pre_node_value(args, NODE_NAME, "executor", _SPECS["executor"].default)
         _SPECS["executor"].check_value(executor, f"node '{NODE_NAME}'")
     except ParameterConfigError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)

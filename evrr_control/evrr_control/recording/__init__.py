@@ -2,6 +2,7 @@
 
 from .mcap_bag import (
     BagFormatError,
+    BagRepair,
     BagSummary,
     BagTopic,
     BagWriterError,
@@ -10,11 +11,13 @@ from .mcap_bag import (
     message_definition,
     qos_to_dict,
     recover_bag,
+    repair_bag,
     scan_mcap,
 )
 
 __all__ = [
     "BagFormatError",
+    "BagRepair",
     "BagSummary",
     "BagTopic",
     "BagWriterError",
@@ -23,5 +26,6 @@ __all__ = [
     "message_definition",
     "qos_to_dict",
     "recover_bag",
+    "repair_bag",
     "scan_mcap",
 ]

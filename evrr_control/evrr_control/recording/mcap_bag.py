@@ -17,7 +17,7 @@ Layout of a bag directory <dir>/ (what `ros2 bag info`, the rosbags reader and F
 Crash safety: the output file is unbuffered on our side, so every chunk the mcap writer
 finishes is in the kernel at once; a chunk is finished when it reaches chunk_size or
 flush_period_s after its first message. After a SIGKILL the file ends inside the chunk being
-filled: scan_mcap() reads everything up to the last complete record and recover_bag() rewrites
+filled: scan_mcap() reads everything up to the last complete record and repair_bag() rewrites
 a complete bag from it (like `ros2 bag reindex`, plus the missing summary and footer).
 
 Threading: write() only puts the bytes on a bounded queue (never blocks, counts drops); one
@@ -31,6 +31,7 @@ import functools
 import io
 import os
 import queue
+import shutil
 import struct
 import threading
 import time
@@ -631,58 +632,209 @@ def find_mcap_files(bag_dir: Path) -> list[Path]:
     return sorted(p for p in bag_dir.glob("*.mcap") if p.is_file())
 
 
-def recover_bag(bag_dir: str | Path) -> BagSummary:
-    """Make a crashed bag directory whole again, in place.
+# --------------------------------------------------------------------------- repair
+CUSTOM_DATA_RECORD = "evrr"  # the MCAP metadata record our writer puts the custom_data in
+REPAIR_EXPECTS = "a bag directory holding one .mcap file, or the .mcap file inside one"
 
-    The truncated file is kept as '<name>.mcap.truncated'; a complete MCAP with everything up
-    to its last complete chunk takes its name, and metadata.yaml is written.
+
+def _information_of_record(record: Mapping[str, str]) -> dict[str, Any]:
+    """The bag information serialized in a 'rosbag2' metadata record ({} if unreadable)."""
+    text = record.get("serialized_metadata", "")
+    try:
+        loaded = yaml.safe_load(text) if text else None
+    except yaml.YAMLError:
+        return {}
+    if isinstance(loaded, dict) and isinstance(loaded.get("rosbag2_bagfile_information"), dict):
+        loaded = loaded["rosbag2_bagfile_information"]
+    return loaded if isinstance(loaded, dict) else {}
+
+
+def _custom_of(info: Mapping[str, Any]) -> dict[str, str]:
+    custom = info.get("custom_data")
+    return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
+
+
+def custom_data_of(scan: McapScan) -> dict[str, str]:
+    """The custom_data an MCAP file carries: the 'rosbag2' record's (what rosbag2 writes, and
+    the only copy in a bag repaired before repairs kept the 'evrr' record) updated by our
+    'evrr' record (written at open, so a crashed file has it too)."""
+    custom = _custom_of(_information_of_record(scan.metadata.get(ROSBAG2_METADATA_RECORD, {})))
+    custom.update(scan.metadata.get(CUSTOM_DATA_RECORD, {}))
+    return custom
+
+
+def _read_metadata_yaml(bag_dir: Path) -> tuple[dict[str, Any] | None, str]:
+    """(rosbag2_bagfile_information of <bag_dir>/metadata.yaml or None, why not)."""
+    path = bag_dir / METADATA_FILE
+    if not path.is_file():
+        return None, f"{METADATA_FILE} missing"
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        return None, f"{METADATA_FILE} unreadable ({exc})"
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        return None, f"{METADATA_FILE} holds no rosbag2_bagfile_information"
+    return info, ""
+
+
+def _metadata_mismatch(info: Mapping[str, Any], summary: BagSummary) -> str:
+    """Why metadata.yaml does not describe the .mcap ('' when it does)."""
+    name = summary.mcap_path.name
+    if info.get("storage_identifier") != STORAGE_ID:
+        return f"{METADATA_FILE} storage is {info.get('storage_identifier')!r}, not 'mcap'"
+    if name not in (info.get("relative_file_paths") or []):
+        return f"{METADATA_FILE} does not list {name}"
+    if info.get("message_count") != summary.message_count:
+        return (f"{METADATA_FILE} counts {info.get('message_count')} messages, "
+                f"{name} holds {summary.message_count}")
+    return ""
+
+
+def _summary_of_scan(bag_dir: Path, scan: McapScan, custom: Mapping[str, str]) -> BagSummary:
+    """The BagSummary of everything readable in a scan (messages of unknown channels skipped)."""
+    by_topic: dict[str, TopicCount] = {}
+    topic_of: dict[int, str] = {}
+    for cid, ch in scan.channels.items():
+        schema = scan.schemas.get(ch.schema_id)
+        by_topic.setdefault(ch.topic, TopicCount(BagTopic(
+            ch.topic, schema.name if schema else "", _qos_from_channel(ch), ch.message_encoding)))
+        topic_of[cid] = ch.topic
+    start, end, count = 2**63 - 1, 0, 0
+    for m in scan.messages:
+        topic = topic_of.get(m.channel_id)
+        if topic is None:
+            continue
+        by_topic[topic].count += 1
+        count += 1
+        start, end = min(start, m.log_time), max(end, m.log_time)
+    return BagSummary(bag_dir, scan.path, by_topic, count, start, end, custom_data=dict(custom))
+
+
+def _keep_backup(path: Path, suffix: str) -> Path:
+    """Keep `path` as <name><suffix> (.1, .2, ... if taken: an earlier backup is never
+    overwritten). A hard link where the file system allows, so the original name is never
+    missing while the repaired file replaces it."""
+    backup = path.with_name(path.name + suffix)
+    n = 0
+    while backup.exists():
+        n += 1
+        backup = path.with_name(f"{path.name}{suffix}.{n}")
+    try:
+        os.link(path, backup)
+    except OSError:
+        shutil.copy2(path, backup)
+    return backup
+
+
+@dataclass
+class BagRepair:
+    """What repair_bag did with a bag.
+
+    action: 'intact' (nothing touched), 'metadata' (the .mcap is complete and untouched,
+    metadata.yaml was written) or 'rewritten' (the .mcap was rewritten from its readable part).
     """
-    bag_dir = Path(bag_dir)
+
+    summary: BagSummary
+    action: str
+    reason: str = ""  # why the bag needed a repair ('' when intact)
+    backups: list[Path] = field(default_factory=list)  # the originals, kept
+
+
+def repair_target(path: str | Path) -> tuple[Path, Path]:
+    """(bag directory, its .mcap file) for a bag directory or the .mcap file inside one."""
+    path = Path(path)
+    if not path.exists():
+        raise BagFormatError(f"{path}: no such file or directory: no .mcap file to repair "
+                             f"(expected {REPAIR_EXPECTS})")
+    if path.is_dir():
+        bag_dir = path
+    elif path.suffix == ".mcap":
+        bag_dir = path.parent
+    else:
+        raise BagFormatError(f"{path}: not a directory or an .mcap file "
+                             f"(expected {REPAIR_EXPECTS})")
     files = find_mcap_files(bag_dir)
     if not files:
-        raise BagFormatError(f"{bag_dir}: no .mcap file to recover")
+        raise BagFormatError(f"{bag_dir}: no .mcap file to repair (expected {REPAIR_EXPECTS})")
     if len(files) > 1:
-        raise BagFormatError(f"{bag_dir}: {len(files)} .mcap files; recover one at a time")
-    src = files[0]
+        # metadata.yaml describes the directory: a repair of one file would misdescribe it.
+        names = ", ".join(f.name for f in files)
+        raise BagFormatError(f"{bag_dir}: {len(files)} .mcap files ({names}); "
+                             f"expected {REPAIR_EXPECTS}")
+    return bag_dir, files[0]
+
+
+def repair_bag(path: str | Path) -> BagRepair:
+    """Make a crashed bag whole again, in place; leave an intact one alone.
+
+    - .mcap complete and metadata.yaml describing it: nothing is touched ('intact').
+    - .mcap complete, metadata.yaml missing or not matching it: metadata.yaml is written
+      (a replaced one kept as metadata.yaml.bak); the .mcap is untouched ('metadata').
+    - .mcap cut short or damaged: a complete MCAP with everything up to its last complete
+      record takes its name ('rewritten'); the original is kept as <name>.mcap.truncated.
+    Every metadata record of the file is kept, and the bag's custom_data (evrr.* records of
+    the file, of the 'rosbag2' record and of metadata.yaml) is written to both the new file's
+    'evrr' record and metadata.yaml, so a later read or repair finds the bag's own model.
+    """
+    bag_dir, src = repair_target(path)
     scan = scan_mcap(src)
     if scan.header is not None and scan.header.profile not in ("", PROFILE):
         raise BagFormatError(f"{src}: MCAP profile {scan.header.profile!r} is not 'ros2'")
-    tmp = src.with_suffix(".mcap.recovering")
+    info, yaml_problem = _read_metadata_yaml(bag_dir)
+    custom = _custom_of(info or {})
+    custom.update(custom_data_of(scan))
+    summary = _summary_of_scan(bag_dir, scan, custom)
+    meta = bag_dir / METADATA_FILE
+    if scan.complete:
+        if info is not None:
+            yaml_problem = _metadata_mismatch(info, summary)
+        if not yaml_problem:
+            return BagRepair(summary, "intact")
+        backups = [_keep_backup(meta, ".bak")] if meta.exists() else []
+        write_metadata_yaml(summary)
+        return BagRepair(summary, "metadata", yaml_problem, backups)
+
+    tmp = src.with_name(src.name + ".recovering")
+    tmp.unlink(missing_ok=True)  # our own temp file, left by a repair that was interrupted
     out = _UnbufferedFile(tmp)
     try:
         writer = Writer(out, chunk_size=DEFAULT_CHUNK_SIZE,  # type: ignore[arg-type]
                         compression=CompressionType.NONE)
-        writer.start(profile=PROFILE, library=LIBRARY + " recover_bag")
+        writer.start(profile=PROFILE, library=LIBRARY + " repair_bag")
+        for name, data in scan.metadata.items():
+            if name not in (ROSBAG2_METADATA_RECORD, CUSTOM_DATA_RECORD):
+                writer.add_metadata(name, dict(data))  # foreign records, as they were
+        if custom:
+            writer.add_metadata(CUSTOM_DATA_RECORD, dict(custom))
         schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data)
                       for sid, s in scan.schemas.items()}
-        topics: dict[int, TopicCount] = {}
-        channel_ids: dict[int, int] = {}
-        for cid, ch in scan.channels.items():
-            channel_ids[cid] = writer.register_channel(
-                ch.topic, ch.message_encoding, schema_ids.get(ch.schema_id, 0), ch.metadata)
-            schema = scan.schemas.get(ch.schema_id)
-            topics[cid] = TopicCount(BagTopic(ch.topic, schema.name if schema else "",
-                                              _qos_from_channel(ch), ch.message_encoding))
-        start, end = 2**63 - 1, 0
+        channel_ids = {cid: writer.register_channel(
+            ch.topic, ch.message_encoding, schema_ids.get(ch.schema_id, 0), ch.metadata)
+            for cid, ch in scan.channels.items()}
         for m in scan.messages:
-            if m.channel_id not in channel_ids:
-                continue
-            writer.add_message(channel_ids[m.channel_id], log_time=m.log_time, data=m.data,
-                               publish_time=m.publish_time, sequence=m.sequence)
-            topics[m.channel_id].count += 1
-            start, end = min(start, m.log_time), max(end, m.log_time)
-        custom = dict(scan.metadata.get("evrr", {}))
-        count = sum(t.count for t in topics.values())
-        summary = BagSummary(bag_dir, src, {t.topic.name: t for t in topics.values()}, count,
-                             start, end, custom_data=custom)
+            if m.channel_id in channel_ids:
+                writer.add_message(channel_ids[m.channel_id], log_time=m.log_time,
+                                   data=m.data, publish_time=m.publish_time,
+                                   sequence=m.sequence)
         writer.add_metadata(ROSBAG2_METADATA_RECORD, {
             "serialized_metadata": yaml.safe_dump(bag_information(summary),
                                                   default_flow_style=False, sort_keys=False)})
         writer.finish()
-    finally:
+        out.fsync()
+    except BaseException:
         out.close()
-    if not scan.complete:
-        os.replace(src, src.with_suffix(".mcap.truncated"))
+        tmp.unlink(missing_ok=True)
+        raise
+    out.close()
+    backups = [_keep_backup(src, ".truncated")]
+    if meta.exists():
+        backups.append(_keep_backup(meta, ".bak"))
     os.replace(tmp, src)
     write_metadata_yaml(summary)
-    return summary
+    return BagRepair(summary, "rewritten", scan.problem, backups)
+
+
+def recover_bag(bag_dir: str | Path) -> BagSummary:
+    """repair_bag(...).summary: the bag's summary after any repair it needed."""
+    return repair_bag(bag_dir).summary

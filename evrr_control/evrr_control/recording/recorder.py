@@ -15,6 +15,8 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
+from evrr_msgs_py.drain import drain
+from evrr_msgs_py.stamps import header_stamp_ns
 from evrr_msgs_py.topics import ALL_TOPICS, TopicSpec, stream_qos
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -125,14 +127,18 @@ class BagRecorder:
     timestamps (needs an executor that supports it: single or multi); otherwise the log time
     is now_ns() at the callback (the system time; simulation time for a lockstep run) and
     publish time equals it. lockstep: the 1 kHz streams subscribed transient-local
-    (topics.stream_qos), as their lockstep writers offer them.
+    (topics.stream_qos), as their lockstep writers offer them. stamp_watch: header-stamped
+    topics whose newest recorded header.stamp is kept (newest_stamp_ns), for a recorder that
+    must know how far each stream has been recorded.
     """
 
     def __init__(self, node: Node, writer: McapBagWriter,
                  topics: Iterable[TopicSpec] = ALL_TOPICS,
                  depth_floor: int = DEFAULT_DEPTH_FLOOR, message_info: bool = False,
-                 now_ns: Callable[[], int] = time.time_ns, lockstep: bool = False) -> None:
+                 now_ns: Callable[[], int] = time.time_ns, lockstep: bool = False,
+                 stamp_watch: Iterable[str] = ()) -> None:
         self.node = node
+        self._newest_stamp: dict[str, int] = {name: -1 for name in stamp_watch}
         self.writer = writer
         self._now_ns = now_ns
         if not writer.is_open:
@@ -157,6 +163,10 @@ class BagRecorder:
     @property
     def received(self) -> int:
         return sum(h.tally.received for h in self._topics.values())
+
+    def newest_stamp_ns(self, topic: str) -> int:
+        """The newest header.stamp recorded on a stamp_watch topic; -1 before the first."""
+        return self._newest_stamp[topic]
 
     def _offered_qos(self, spec: TopicSpec) -> list:
         try:
@@ -185,6 +195,9 @@ class BagRecorder:
         tally.last_ns = log_ns
         if self.writer.write(spec.name, data, log_ns, sent or log_ns):
             tally.queued += 1
+        newest = self._newest_stamp.get(spec.name)
+        if newest is not None:
+            self._newest_stamp[spec.name] = max(newest, header_stamp_ns(data))
 
     def record(self, spec: TopicSpec, data: bytes, log_time_ns: int | None = None) -> bool:
         """Write a message that did not come through the recorder's own subscriptions (the
@@ -200,8 +213,15 @@ class BagRecorder:
                 handler.announced = True
         return self.writer.write(spec.name, data, log_time_ns or self._now_ns())
 
+    @property
+    def subscriptions(self) -> list:
+        return list(self._subscriptions)
+
     def close(self) -> BagSummary:
+        """Take and write what is still queued in the subscriptions, then close the bag.
+        Call with no executor spinning the node."""
         if self._closed is None:
+            drain(self._subscriptions)
             for sub in self._subscriptions:
                 self.node.destroy_subscription(sub)
             self._subscriptions.clear()

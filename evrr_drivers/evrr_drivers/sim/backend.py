@@ -73,6 +73,8 @@ class SimDrive(SequencedDrive):
         self._model = _model_objects(config)
         self._config = SimElmoConfig.from_mapping(plain).resolved(self._model[2])
         self.units = self._config.units
+        self._rad_per_count = self.units.counts_to_rad(1)
+        self._amp_per_permille = self.units.permille_to_amps(1)
         self.device: SimulatedElmoDrive | None = None
         self._seq = DriveSequencing()
         self._unwrap = PositionUnwrapper()
@@ -104,19 +106,16 @@ class SimDrive(SequencedDrive):
             raise DriveError("sim drive not open (call open() first)" if not self._closed
                              else "sim drive closed")
         seq = self._seq
-        cw = seq.next_controlword()
-        target = self.units.amps_to_permille(seq.gate_target(iq_target))
-        sw, pos, vel, cur, err = dev.step(cw, target)
+        u = self.units
+        sw, pos, vel, cur, err = dev.step(seq.next_controlword(),
+                                          u.amps_to_permille(seq.gate_target(iq_target)))
         state = decode_statusword(sw)
         seq.observe(sw, state)
-        u = self.units
-        return DriveFeedback(
-            statusword=sw, state=state, error_code=err, position_counts=pos,
-            velocity_counts_s=vel, current_permille=cur,
-            motor_angle=u.counts_to_rad(self._unwrap.update(pos)),
-            motor_speed=u.counts_s_to_rad_s(vel), iq_actual=u.permille_to_amps(cur),
-            fault_text=dev.fault_text,
-        )
+        # Positional, and ElmoUnits' factors inlined (int(x) * factor is what counts_to_rad,
+        # counts_s_to_rad_s and permille_to_amps compute): this runs every period.
+        rad = self._rad_per_count
+        return DriveFeedback(sw, state, err, pos, vel, cur, self._unwrap.update(pos) * rad,
+                             vel * rad, cur * self._amp_per_permille, dev.sm.fault_text)
 
     def safe_stop(self, reason: str) -> None:
         self._seq.safe_stop(reason)
@@ -146,6 +145,18 @@ class SimDrive(SequencedDrive):
             q2=s.q2, q2_dot=s.q2_dot, com_height=s.y_com, com_velocity=s.y_com_dot,
             hip_height=s.hip_height, ground_force=s.ground_force, in_contact=s.in_contact,
         )
+
+    def sim_truth_values(self) -> tuple[int, tuple[float, ...]] | None:
+        """sim_truth() as (simulated time ns, (q2, q2_dot, com_height, com_velocity,
+        hip_height, ground_force, 1.0 in contact else 0.0)): what the driver publishes every
+        period, without building the SimTruth."""
+        dev = self.device
+        if dev is None:
+            return None
+        s = dev.sampled_state
+        return round(dev.sampled_time * 1e9), (s.q2, s.q2_dot, s.y_com, s.y_com_dot,
+                                               s.hip_height, s.ground_force,
+                                               1.0 if s.in_contact else 0.0)
 
     # -- extras -----------------------------------------------------------------------------
     @property

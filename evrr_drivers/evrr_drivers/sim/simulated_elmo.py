@@ -166,6 +166,9 @@ class SimulatedElmoDrive:
         self._max_current = motor.max_current
         self._encoder_from_plant = cfg.velocity_source == "plant"
         self._sample_at_sync = cfg.sample_at_sync
+        self._encoder_offset = cfg.encoder_offset
+        # ElmoUnits' own factor (int(p) * it is permille_to_amps), taken once for step().
+        self._amp_per_permille = self.units.permille_to_amps(1)
         self.mode_of_operation = int(ModesOfOperation.CYCLIC_SYNC_TORQUE)
         self.sm = Cia402StateMachine(cfg.quick_stop_option_code)
         self.bus_voltage = float(cfg.bus_voltage)  # type: ignore[arg-type]
@@ -264,14 +267,16 @@ class SimulatedElmoDrive:
         Returns (statusword, position_counts, velocity_counts_s, current_permille, error_code).
         """
         sm = self.sm
+        plant = self.plant
         # What the drive latches at the SYNC: the sensors at the start of this period.
         at_sync = (self._position, self._velocity, self._current_permille)
-        state_at_sync, time_at_sync = self.plant.state, self.time
+        state_at_sync = plant.state
+        time_at_sync = self.steps * self._dt  # self.time
         bus_ok = self.bus_voltage >= self._undervoltage
         if sm.state is DriveState.FAULT_REACTION_ACTIVE:
             sm.fault_reaction_done()  # the reaction (power stage off) took one period
         sm.apply_controlword(controlword, reset_allowed=bus_ok)
-        omega = self.plant.state.omega_m
+        omega = state_at_sync.omega_m
         state = sm.state
         if self._pending_fault is not None:
             sm.trigger_fault(*self._pending_fault)
@@ -290,9 +295,9 @@ class SimulatedElmoDrive:
         i = self.iq_actual
         limited = False
         state = sm.state
-        if state is DriveState.OPERATION_ENABLED \
-                and self.mode_of_operation == ModesOfOperation.CYCLIC_SYNC_TORQUE:
-            i_cmd = self.units.permille_to_amps(target)
+        cst = self.mode_of_operation == ModesOfOperation.CYCLIC_SYNC_TORQUE
+        if state is DriveState.OPERATION_ENABLED and cst:
+            i_cmd = target * self._amp_per_permille  # units.permille_to_amps(target)
             if abs(i_cmd) > self._trip:
                 sm.trigger_fault(ERROR_OVERCURRENT,
                                  f"over-current: |Iq command| = {abs(i_cmd):.1f} A > trip "
@@ -320,14 +325,14 @@ class SimulatedElmoDrive:
             self.iq_reference = 0.0
         self.iq_actual = i
         self.motor_torque = tau = self._kt * i
-        ps = self.plant.step(tau)
+        ps = plant.step(tau)
         self.steps += 1
         if state is DriveState.QUICK_STOP_ACTIVE and i == 0.0:
             sm.quick_stop_done()
         # Statusword flags for this period.
         sm.voltage_present = bus_ok
         sm.internal_limit = limited
-        sm.follows_target = self.mode_of_operation == ModesOfOperation.CYCLIC_SYNC_TORQUE
+        sm.follows_target = cst
         sm.warning = abs(ps.omega_m) > 0.9 * self._overspeed \
             or self.bus_voltage < 1.1 * self._undervoltage
         st = sm.state
@@ -336,18 +341,19 @@ class SimulatedElmoDrive:
         else:
             sm.target_reached = st is DriveState.QUICK_STOP_ACTIVE and i == 0.0
         # Sensors.
-        position = self._read_encoder()
+        units = self.units
+        position = units.rad_to_counts(ps.theta_m + self._encoder_offset)  # _read_encoder
         if self._encoder_from_plant:
-            self._velocity = self.units.rad_s_to_counts_s(ps.omega_m)
+            self._velocity = units.rad_s_to_counts_s(ps.omega_m)
         else:
             self._velocity = round(counts_delta(position, self._position) / self._dt)
         self._position = position
-        self._current_permille = self.units.amps_to_permille(i)
+        self._current_permille = units.amps_to_permille(i)
         if self._sample_at_sync:
             self.sampled_state, self.sampled_time = state_at_sync, time_at_sync
             self._feedback = at_sync
         else:
-            self.sampled_state, self.sampled_time = self.plant.state, self.time
+            self.sampled_state, self.sampled_time = ps, self.steps * self._dt
             self._feedback = (position, self._velocity, self._current_permille)
         return (sm.statusword, *self._feedback, sm.error_code)
 
