@@ -7,7 +7,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-from evrr_msgs_py.domain_lease import RUN_DOMAINS, lease_domain, try_lease
+from evrr_msgs_py.domain_lease import LOCK_DIR_VAR, RUN_DOMAINS, lease_domain, try_lease
 
 from evrr_msgs_py import topics
 from tests.support.pipeline import payload_differences, topic_payloads
@@ -19,7 +19,9 @@ STREAMS = (topics.MOTOR_STATE.name, topics.CURRENT_COMMAND.name, topics.SIM_TRUT
            topics.JUMP_PHASE.name, topics.DRIVE_STATUS.name, topics.JUMP_REPORT.name)
 
 
-def test_a_leased_domain_is_not_leased_twice_and_is_freed_on_release() -> None:
+def test_a_leased_domain_is_not_leased_twice_and_is_freed_on_release(tmp_path,
+                                                                     monkeypatch) -> None:
+    monkeypatch.setenv(LOCK_DIR_VAR, str(tmp_path))  # apart from running evrr_jump jobs
     first = lease_domain(RUN_DOMAINS)
     second = lease_domain(RUN_DOMAINS)
     assert first.domain_id != second.domain_id

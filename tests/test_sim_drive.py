@@ -302,6 +302,26 @@ def test_open_close_lifecycle():
         drive.exchange(0.0)
 
 
+@pytest.mark.parametrize("sample_at_sync", [True, False])
+def test_sim_truth_values_are_the_sim_truth_the_driver_publishes(sample_at_sync):
+    """sim_truth_values() (the driver's per-period path) is sim_truth() as the published
+    (time, values) tuple, through enable, the burst and take-off; None once closed."""
+    from evrr_drivers.driver_node import _truth_values
+
+    drive = _drive(sample_at_sync=sample_at_sync)
+    drive.request(K.ENABLE)
+    contact = set()
+    for n in range(400):
+        drive.exchange(PEAK if n > 5 else 0.0)
+        truth = drive.sim_truth()
+        stamp_ns, values = drive.sim_truth_values()
+        assert (stamp_ns, values) == (truth.stamp_ns, _truth_values(truth))
+        contact.add(truth.in_contact)
+    assert contact == {True, False}  # both ground-contact values were carried
+    drive.close()
+    assert drive.sim_truth_values() is None
+
+
 def test_default_platform_when_no_model_objects_are_given():
     drive = make_drive("sim", {})
     drive.open()

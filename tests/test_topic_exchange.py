@@ -160,8 +160,11 @@ def test_raw_received_bytes_decode_in_rosbags_exactly(ros_session) -> None:
         assert decode(spec, msg) == decode(spec, sample_msg(spec, 7)), spec.name
 
 
-def test_domain_allocator_stays_in_range_and_skips_what_others_lease() -> None:
-    from evrr_msgs_py.domain_lease import try_lease
+def test_domain_allocator_stays_in_range_and_skips_what_others_lease(tmp_path,
+                                                                    monkeypatch) -> None:
+    from evrr_msgs_py.domain_lease import LOCK_DIR_VAR, try_lease
+
+    monkeypatch.setenv(LOCK_DIR_VAR, str(tmp_path))  # apart from this run's own leases
 
     from tests.support.ros_processes import DomainAllocator
 

@@ -2,12 +2,13 @@
 
 The driver publishes three fixed-layout messages every 1 kHz cycle (motor state, sim truth,
 current command). evrr_control.recording.recorder.CdrTemplate makes their bytes by copying a
-template and patching each field (bytearray, one pack_into per field, bytes: ~1.3 us for a
-3-value JointState); here the whole message is one precompiled struct whose fixed bytes are
-'s' fields, so a sample is a few list stores and one pack (~0.6 us). Same contract and same
-bytes as CdrTemplate: build(stamp_ns, values) returns the rclpy message, its strings and
-sequence lengths must not depend on the values (checked at construction against an
-independent serialization, padding zeroed as a subscriber receives it).
+template and patching each field (bytearray, one pack_into per field, bytes); here the whole
+message is one precompiled struct whose fixed bytes are 's' fields, so a sample is a few list
+stores and one pack (measured on a loaded 2-core machine: 3.1 -> 2.3 us for the motor state,
+3.8 -> 1.3 us for the 7-value sim truth). Same contract and same bytes as CdrTemplate:
+build(stamp_ns, values) returns the rclpy message, its strings and sequence lengths must not
+depend on the values (checked at construction against an independent serialization, padding
+zeroed as a subscriber receives it).
 
 Not thread-safe (the argument list is reused): one instance per thread, as the loop has.
 """

@@ -101,6 +101,24 @@ class ModesOfOperation(enum.IntEnum):
     CYCLIC_SYNC_TORQUE = 10
 
 
+# Enum members as module globals for the per-period code below: on CPython 3.11 `DriveState.X`
+# takes EnumType's slow attribute path (its __getattr__ hook, ~0.3 us a lookup, dozens per
+# 1 kHz cycle); a global is one cached load.
+_NOT_READY = DriveState.NOT_READY_TO_SWITCH_ON
+_DISABLED = DriveState.SWITCH_ON_DISABLED
+_READY = DriveState.READY_TO_SWITCH_ON
+_SWITCHED_ON = DriveState.SWITCHED_ON
+_ENABLED = DriveState.OPERATION_ENABLED
+_QUICK_STOP_ACTIVE = DriveState.QUICK_STOP_ACTIVE
+_FAULT_REACTION = DriveState.FAULT_REACTION_ACTIVE
+_FAULT = DriveState.FAULT
+_DISCONNECTED = DriveState.DISCONNECTED
+_G_ENABLE = DriveRequestKind.ENABLE
+_G_DISABLE = DriveRequestKind.DISABLE
+_G_QUICK_STOP = DriveRequestKind.QUICK_STOP
+_G_FAULT_RESET = DriveRequestKind.FAULT_RESET
+
+
 def decode_statusword(sw: int) -> DriveState:
     """Named CiA 402 state of a statusword (standard masks 0x4F / 0x6F).
 
@@ -110,11 +128,11 @@ def decode_statusword(sw: int) -> DriveState:
     for mask, value, state in _STATUS_PATTERNS:
         if sw & mask == value:
             return state
-    return DriveState.DISCONNECTED
+    return _DISCONNECTED
 
 
 def is_valid_statusword(sw: int) -> bool:
-    return decode_statusword(sw) is not DriveState.DISCONNECTED
+    return decode_statusword(sw) is not _DISCONNECTED
 
 
 class Command(enum.Enum):
@@ -128,19 +146,27 @@ class Command(enum.Enum):
     QUICK_STOP = "quick_stop"
 
 
+_C_NONE = Command.NONE  # module globals, as the DriveState members above
+_C_SHUTDOWN = Command.SHUTDOWN
+_C_SWITCH_ON = Command.SWITCH_ON
+_C_ENABLE_OPERATION = Command.ENABLE_OPERATION
+_C_QUICK_STOP = Command.QUICK_STOP
+_C_DISABLE_VOLTAGE = Command.DISABLE_VOLTAGE
+
+
 def decode_command(cw: int) -> Command:
     """The command a controlword gives (standard command table, bit 7 must be 0)."""
     if cw & CW_FAULT_RESET:
-        return Command.NONE
+        return _C_NONE
     if cw & CW_ENABLE_VOLTAGE == 0:  # 0xxx xx0x
-        return Command.DISABLE_VOLTAGE
+        return _C_DISABLE_VOLTAGE
     if cw & CW_QUICK_STOP == 0:  # 0xxx x01x
-        return Command.QUICK_STOP
+        return _C_QUICK_STOP
     if cw & CW_SWITCH_ON == 0:  # 0xxx x110
-        return Command.SHUTDOWN
+        return _C_SHUTDOWN
     if cw & CW_ENABLE_OPERATION == 0:  # 0xxx 0111
-        return Command.SWITCH_ON
-    return Command.ENABLE_OPERATION  # 0xxx 1111
+        return _C_SWITCH_ON
+    return _C_ENABLE_OPERATION  # 0xxx 1111
 
 
 # ----------------------------------------------------------------------------- drive side
@@ -163,7 +189,7 @@ class Cia402StateMachine:
             raise ValueError(
                 f"quick_stop_option_code = {quick_stop_option_code!r}: allowed an integer in [0, 8]")
         self.quick_stop_option_code = quick_stop_option_code
-        self._state = DriveState.NOT_READY_TO_SWITCH_ON  # transition 0
+        self._state = _NOT_READY  # transition 0
         self._last_cw = 0
         self.error_code = 0
         self.fault_text = ""
@@ -184,12 +210,12 @@ class Cia402StateMachine:
     @property
     def operation_enabled(self) -> bool:
         """True iff the drive may drive the commanded current."""
-        return self._state is DriveState.OPERATION_ENABLED
+        return self._state is _ENABLED
 
     @property
     def ramping_down(self) -> bool:
         """True while current must ramp to zero (quick stop active, fault reaction active)."""
-        return self._state in (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE)
+        return self._state in (_QUICK_STOP_ACTIVE, _FAULT_REACTION)
 
     @property
     def statusword(self) -> int:
@@ -202,7 +228,7 @@ class Cia402StateMachine:
             sw |= SW_INTERNAL_LIMIT
         if self.target_reached:
             sw |= SW_TARGET_REACHED
-        if self.follows_target and self._state is DriveState.OPERATION_ENABLED:
+        if self.follows_target and self._state is _ENABLED:
             sw |= SW_FOLLOWS_TARGET
         return sw
 
@@ -213,8 +239,8 @@ class Cia402StateMachine:
     # -- events ----------------------------------------------------------------------------
     def initialisation_done(self) -> None:
         """Transition 1: NOT_READY_TO_SWITCH_ON -> SWITCH_ON_DISABLED."""
-        if self._state is DriveState.NOT_READY_TO_SWITCH_ON:
-            self._go(DriveState.SWITCH_ON_DISABLED, 1)
+        if self._state is _NOT_READY:
+            self._go(_DISABLED, 1)
 
     def apply_controlword(self, cw: int, *, reset_allowed: bool = True) -> None:
         """Apply one controlword (one control period). reset_allowed=False refuses a fault reset
@@ -223,84 +249,84 @@ class Cia402StateMachine:
         rising_reset = bool(cw & CW_FAULT_RESET) and not self._last_cw & CW_FAULT_RESET
         self._last_cw = cw
         state = self._state
-        if state is DriveState.FAULT:
+        if state is _FAULT:
             if rising_reset and reset_allowed:
                 self.error_code = 0
                 self.fault_text = ""
-                self._go(DriveState.SWITCH_ON_DISABLED, 15)
+                self._go(_DISABLED, 15)
             return
-        if state in (DriveState.FAULT_REACTION_ACTIVE, DriveState.NOT_READY_TO_SWITCH_ON):
+        if state in (_FAULT_REACTION, _NOT_READY):
             return  # controlword ignored
         cmd = decode_command(cw)
-        if cmd is Command.NONE:
+        if cmd is _C_NONE:
             return
-        if state is DriveState.SWITCH_ON_DISABLED:
-            if cmd is Command.SHUTDOWN:
-                self._go(DriveState.READY_TO_SWITCH_ON, 2)
-        elif state is DriveState.READY_TO_SWITCH_ON:
-            if cmd is Command.SWITCH_ON:
-                self._go(DriveState.SWITCHED_ON, 3)
-            elif cmd is Command.ENABLE_OPERATION:  # 'switch on + enable operation': 3 then 4
-                self._go(DriveState.OPERATION_ENABLED, 4)
-            elif cmd in (Command.QUICK_STOP, Command.DISABLE_VOLTAGE):
-                self._go(DriveState.SWITCH_ON_DISABLED, 7)
-        elif state is DriveState.SWITCHED_ON:
-            if cmd is Command.ENABLE_OPERATION:
-                self._go(DriveState.OPERATION_ENABLED, 4)
-            elif cmd is Command.SHUTDOWN:
-                self._go(DriveState.READY_TO_SWITCH_ON, 6)
-            elif cmd in (Command.QUICK_STOP, Command.DISABLE_VOLTAGE):
-                self._go(DriveState.SWITCH_ON_DISABLED, 10)
-        elif state is DriveState.OPERATION_ENABLED:
-            if cmd is Command.SWITCH_ON:  # = disable operation
-                self._go(DriveState.SWITCHED_ON, 5)
-            elif cmd is Command.SHUTDOWN:
-                self._go(DriveState.READY_TO_SWITCH_ON, 8)
-            elif cmd is Command.DISABLE_VOLTAGE:
-                self._go(DriveState.SWITCH_ON_DISABLED, 9)
-            elif cmd is Command.QUICK_STOP:
-                self._go(DriveState.QUICK_STOP_ACTIVE, 11)
+        if state is _DISABLED:
+            if cmd is _C_SHUTDOWN:
+                self._go(_READY, 2)
+        elif state is _READY:
+            if cmd is _C_SWITCH_ON:
+                self._go(_SWITCHED_ON, 3)
+            elif cmd is _C_ENABLE_OPERATION:  # 'switch on + enable operation': 3 then 4
+                self._go(_ENABLED, 4)
+            elif cmd in (_C_QUICK_STOP, _C_DISABLE_VOLTAGE):
+                self._go(_DISABLED, 7)
+        elif state is _SWITCHED_ON:
+            if cmd is _C_ENABLE_OPERATION:
+                self._go(_ENABLED, 4)
+            elif cmd is _C_SHUTDOWN:
+                self._go(_READY, 6)
+            elif cmd in (_C_QUICK_STOP, _C_DISABLE_VOLTAGE):
+                self._go(_DISABLED, 10)
+        elif state is _ENABLED:
+            if cmd is _C_SWITCH_ON:  # = disable operation
+                self._go(_SWITCHED_ON, 5)
+            elif cmd is _C_SHUTDOWN:
+                self._go(_READY, 8)
+            elif cmd is _C_DISABLE_VOLTAGE:
+                self._go(_DISABLED, 9)
+            elif cmd is _C_QUICK_STOP:
+                self._go(_QUICK_STOP_ACTIVE, 11)
                 if self.quick_stop_option_code == 0:  # no ramp: drive function disabled at once
-                    self._go(DriveState.SWITCH_ON_DISABLED, 12)
-        elif state is DriveState.QUICK_STOP_ACTIVE:
-            if cmd is Command.DISABLE_VOLTAGE:
-                self._go(DriveState.SWITCH_ON_DISABLED, 12)
-            elif cmd is Command.ENABLE_OPERATION and self.quick_stop_option_code >= 5:
-                self._go(DriveState.OPERATION_ENABLED, 16)
+                    self._go(_DISABLED, 12)
+        elif state is _QUICK_STOP_ACTIVE:
+            if cmd is _C_DISABLE_VOLTAGE:
+                self._go(_DISABLED, 12)
+            elif cmd is _C_ENABLE_OPERATION and self.quick_stop_option_code >= 5:
+                self._go(_ENABLED, 16)
 
     def quick_stop_done(self) -> None:
         """The quick-stop ramp has reached zero: transition 12 for option codes 0..4."""
-        if self._state is DriveState.QUICK_STOP_ACTIVE and self.quick_stop_option_code <= 4:
-            self._go(DriveState.SWITCH_ON_DISABLED, 12)
+        if self._state is _QUICK_STOP_ACTIVE and self.quick_stop_option_code <= 4:
+            self._go(_DISABLED, 12)
 
     def trigger_fault(self, error_code: int, text: str) -> None:
         """Transition 13 from any state. In FAULT_REACTION_ACTIVE/FAULT the first fault is kept."""
-        if self._state in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT):
+        if self._state in (_FAULT_REACTION, _FAULT):
             return
         self.error_code = int(error_code) & 0xFFFF
         self.fault_text = text
-        self._go(DriveState.FAULT_REACTION_ACTIVE, 13)
+        self._go(_FAULT_REACTION, 13)
 
     def fault_reaction_done(self) -> None:
         """Transition 14: FAULT_REACTION_ACTIVE -> FAULT."""
-        if self._state is DriveState.FAULT_REACTION_ACTIVE:
-            self._go(DriveState.FAULT, 14)
+        if self._state is _FAULT_REACTION:
+            self._go(_FAULT, 14)
 
 
 # ----------------------------------------------------------------------------- master side
 # Controlword that keeps a drive where it is (used once a goal is reached).
 _HOLD: dict[DriveState, int] = {
-    DriveState.SWITCH_ON_DISABLED: DISABLE_VOLTAGE,
-    DriveState.READY_TO_SWITCH_ON: SHUTDOWN,
-    DriveState.SWITCHED_ON: SWITCH_ON,
-    DriveState.OPERATION_ENABLED: ENABLE_OPERATION,
-    DriveState.QUICK_STOP_ACTIVE: QUICK_STOP,
+    _DISABLED: DISABLE_VOLTAGE,
+    _READY: SHUTDOWN,
+    _SWITCHED_ON: SWITCH_ON,
+    _ENABLED: ENABLE_OPERATION,
+    _QUICK_STOP_ACTIVE: QUICK_STOP,
 }
 
 _NOT_POWERED = frozenset({
-    DriveState.SWITCH_ON_DISABLED, DriveState.NOT_READY_TO_SWITCH_ON, DriveState.FAULT,
+    _DISABLED, _NOT_READY, _FAULT,
 })
-_FAULTED = frozenset({DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE})
+_FAULTED = frozenset({_FAULT, _FAULT_REACTION})
 
 
 class PowerSequencer:
@@ -321,7 +347,7 @@ class PowerSequencer:
     """
 
     def __init__(self) -> None:
-        self._goal = DriveRequestKind.DISABLE
+        self._goal = _G_DISABLE
         self._last_cw = DISABLE_VOLTAGE
         self.cycles_since_goal = 0
 
@@ -339,13 +365,13 @@ class PowerSequencer:
 
     def goal_reached(self, state: DriveState) -> bool:
         goal = self._goal
-        if goal is DriveRequestKind.ENABLE:
-            return state is DriveState.OPERATION_ENABLED
-        if goal is DriveRequestKind.DISABLE:
+        if goal is _G_ENABLE:
+            return state is _ENABLED
+        if goal is _G_DISABLE:
             return state in _NOT_POWERED
-        if goal is DriveRequestKind.QUICK_STOP:
+        if goal is _G_QUICK_STOP:
             return state in _NOT_POWERED
-        return state not in _FAULTED and state is not DriveState.DISCONNECTED  # FAULT_RESET
+        return state not in _FAULTED and state is not _DISCONNECTED  # FAULT_RESET
 
     def next_controlword(self, state: DriveState, statusword: int | None = None) -> int:
         """The controlword for this period, given the state read in the last period."""
@@ -356,31 +382,31 @@ class PowerSequencer:
 
     def _controlword(self, state: DriveState, statusword: int | None) -> int:
         goal = self._goal
-        if goal is DriveRequestKind.FAULT_RESET:
-            if state is DriveState.FAULT:
+        if goal is _G_FAULT_RESET:
+            if state is _FAULT:
                 # A rising edge needs bit 7 low in the previous period.
                 return DISABLE_VOLTAGE if self._last_cw & CW_FAULT_RESET else FAULT_RESET
             return _HOLD.get(state, DISABLE_VOLTAGE)
-        if state in _FAULTED or state in (DriveState.NOT_READY_TO_SWITCH_ON,
-                                          DriveState.DISCONNECTED):
+        if state in _FAULTED or state in (_NOT_READY,
+                                          _DISCONNECTED):
             return DISABLE_VOLTAGE
-        if goal is DriveRequestKind.ENABLE:
-            if state is DriveState.SWITCH_ON_DISABLED:
+        if goal is _G_ENABLE:
+            if state is _DISABLED:
                 return SHUTDOWN
-            if state is DriveState.READY_TO_SWITCH_ON:
+            if state is _READY:
                 return SWITCH_ON
-            if state in (DriveState.SWITCHED_ON, DriveState.OPERATION_ENABLED):
+            if state in (_SWITCHED_ON, _ENABLED):
                 return ENABLE_OPERATION
             return DISABLE_VOLTAGE  # QUICK_STOP_ACTIVE: leave it before enabling again
-        if goal is DriveRequestKind.DISABLE:
-            if state is DriveState.OPERATION_ENABLED:
+        if goal is _G_DISABLE:
+            if state is _ENABLED:
                 return DISABLE_OPERATION
             return DISABLE_VOLTAGE
         # QUICK_STOP
-        if state is DriveState.QUICK_STOP_ACTIVE and statusword is not None \
+        if state is _QUICK_STOP_ACTIVE and statusword is not None \
                 and statusword & SW_TARGET_REACHED:
             return DISABLE_VOLTAGE
-        if state is DriveState.SWITCH_ON_DISABLED:
+        if state is _DISABLED:
             return DISABLE_VOLTAGE
         return QUICK_STOP
 

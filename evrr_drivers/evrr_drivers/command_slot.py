@@ -57,6 +57,12 @@ class Outcome(enum.IntEnum):
     NON_FINITE = 4
 
 
+# Outcome's members as module globals for take(): on CPython 3.11 `Outcome.X` takes EnumType's
+# slow attribute path (~0.3 us a lookup) and take() runs every cycle.
+_NONE, _ON_TIME, _LATE_APPLIED = Outcome.NONE, Outcome.ON_TIME, Outcome.LATE_APPLIED
+_LATE_DROPPED, _NON_FINITE = Outcome.LATE_DROPPED, Outcome.NON_FINITE
+
+
 class CommandSelector:
     """Loop side: tracks the published stamps and the command in force."""
 
@@ -108,7 +114,7 @@ class CommandSelector:
         """Look at the newest command once; update iq_in_force if it is applied."""
         latest = self.slot.latest()
         if latest is None or latest[0] == self._last_seq:
-            return Outcome.NONE
+            return _NONE
         seq, stamp_ns, iq = latest
         stats = self.stats
         if seq - self._last_seq > 1:
@@ -116,12 +122,12 @@ class CommandSelector:
         self._last_seq = seq
         if not math.isfinite(iq):
             stats.non_finite += 1
-            return Outcome.NON_FINITE
+            return _NON_FINITE
         age = self.age_of(stamp_ns)
         self.last_age = age
         if age == 0:
             stats.late_dropped += 1
-            return Outcome.LATE_DROPPED
+            return _LATE_DROPPED
         limit = self.iq_limit_a
         if iq > limit or iq < -limit:
             iq = limit if iq > 0.0 else -limit
@@ -132,6 +138,6 @@ class CommandSelector:
         self.iq_in_force = iq
         if age == 1:
             stats.on_time += 1
-            return Outcome.ON_TIME
+            return _ON_TIME
         stats.late_applied += 1
-        return Outcome.LATE_APPLIED
+        return _LATE_APPLIED

@@ -15,6 +15,8 @@ from evrr_msgs_py.sim import SimTruth
 from .cia402 import PowerSequencer
 from .units import DriveConfigError, DriveError, ElmoUnits
 
+_ENABLED = DriveState.OPERATION_ENABLED  # a global: DriveState.X is slow on CPython 3.11
+
 BACKENDS = ("sim", "canopen")
 
 
@@ -100,8 +102,7 @@ class DriveSequencing:
         return self.sequencer.next_controlword(self.state, self.statusword)
 
     def gate_target(self, iq_target: float) -> float:
-        if self._stopping or self.state is not DriveState.OPERATION_ENABLED \
-                or not math.isfinite(iq_target):
+        if self._stopping or self.state is not _ENABLED or not math.isfinite(iq_target):
             return 0.0
         return iq_target
 

@@ -47,7 +47,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from evrr_control.platform_params import MODEL_PARAM_SPECS, build_platform, model_help_section
-from evrr_control.recording.recorder import CdrTemplate, serialize_for_bag
+from evrr_control.recording.recorder import serialize_for_bag
 from evrr_msgs_py.drive import (
     ContractError,
     CurrentCommand,
@@ -76,6 +76,7 @@ from rclpy.parameter import Parameter
 from evrr_msgs_py import qos, topics
 
 from .canopen_backend.config import CANOPEN_PARAM_SPECS, LOCKSTEP_REPLY_KEY, MAX_CURRENT_KEY
+from .cdr_pack import PackedCdr
 from .command_slot import MAX_AGE_LIMIT, CommandSelector, CommandSlot, Outcome
 from .drive import BACKENDS, Drive, DriveConfigError, DriveError, DriveFeedback, make_drive
 from .lockstep_clock import LockstepGate, LockstepLoop, LostParticipant
@@ -92,6 +93,11 @@ NO_AFFINITY = [-1]  # ROS 2 parameters cannot carry a typed empty list
 # a change of only these does not republish DriveStatus.
 _PER_CYCLE_STATUS_BITS = 0x0080 | 0x0400 | 0x0800
 _FAULT_STATES = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
+# Enum members the cycle compares with every period, as module globals: on CPython 3.11
+# `DriveState.X` / `Outcome.X` take EnumType's slow attribute path (~0.3 us a lookup).
+_ENABLED = DriveState.OPERATION_ENABLED
+_NONE, _ON_TIME, _LATE_APPLIED = Outcome.NONE, Outcome.ON_TIME, Outcome.LATE_APPLIED
+_NON_FINITE = Outcome.NON_FINITE
 CLAMP_WARN_PERIOD_NS = 1_000_000_000
 # No torque possible: what close() must leave the drive in.
 _DISABLED_STATES = (DriveState.NOT_READY_TO_SWITCH_ON, DriveState.SWITCH_ON_DISABLED,
@@ -341,24 +347,31 @@ def executor_choice(argv: Sequence[str]) -> str:
 
 
 # ------------------------------------------------------------------------------ message bytes
-# Every message of the cycle goes out as exact CDR bytes patched from a template (~1 us, where
-# filling and publishing a message object costs ~14 us), with zeroed padding: a serialized
-# message object carries whatever the middleware's buffer held before in its padding bytes,
-# so two identical runs would not record identical bytes.
-def _state_cdr() -> CdrTemplate:
-    return CdrTemplate(lambda st, v: MotorState(st, *v).to_msg(), 3)
+# Every message of the cycle goes out as exact CDR bytes packed in one struct call (PackedCdr,
+# a microsecond or two, where filling and publishing a message object costs ~14 us), with
+# zeroed padding: a serialized message object carries whatever the middleware's buffer held
+# before in its padding bytes, so two identical runs would not record identical bytes.
+def _state_cdr() -> PackedCdr:
+    return PackedCdr(lambda st, v: MotorState(st, *v).to_msg(), 3)
 
 
-def _command_cdr() -> CdrTemplate:
-    return CdrTemplate(lambda st, v: CurrentCommand(st, v[0]).to_msg(), 1)
+def _command_cdr() -> PackedCdr:
+    return PackedCdr(lambda st, v: CurrentCommand(st, v[0]).to_msg(), 1)
 
 
-def _truth_cdr() -> CdrTemplate:
+def _truth_cdr() -> PackedCdr:
     def build(stamp_ns: int, values) -> Any:
         msg = SimTruth(stamp_ns, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False).to_msg()
         msg.position = [float(v) for v in values]
         return msg
-    return CdrTemplate(build, 7)
+    return PackedCdr(build, 7)
+
+
+def raw_publish(publisher: Any) -> Publish:
+    """publisher.publish for the cycle's CDR bytes without rclpy's per-call type dispatch and
+    handle guard (about half of a publish that no reader matches): the loop publishes bytes
+    only, and it is stopped before any publisher is destroyed (_teardown, then destroy_node)."""
+    return publisher.handle.publish_raw
 
 
 def _truth_values(t: SimTruth) -> tuple[float, ...]:
@@ -405,6 +418,8 @@ class DriverCycle:
         self._state_cdr = _state_cdr()
         self._truth_cdr = _truth_cdr()
         self._command_cdr = _command_cdr()
+        # The sim backend hands the truth over as the published tuple (no SimTruth per cycle).
+        self._sim_truth_values = getattr(drive, "sim_truth_values", None)
         # Stamps: the monotonic wake-up time shifted to the wall clock once (cheap, monotonic).
         self.epoch_offset_ns = (time.time_ns() - time.monotonic_ns()
                                 if epoch_offset_ns is None else epoch_offset_ns)
@@ -481,9 +496,14 @@ class DriverCycle:
         self.selector.note_state(stamp_ns)
         self.last_stamp_ns = stamp_ns
         if self._publish_truth is not None:
-            truth = self.drive.sim_truth()
-            if truth is not None:
-                self._publish_truth(self._truth_cdr(stamp_ns, _truth_values(truth)))
+            if self._sim_truth_values is not None:
+                truth = self._sim_truth_values()
+                if truth is not None:
+                    self._publish_truth(self._truth_cdr(stamp_ns, truth[1]))
+            else:
+                truth = self.drive.sim_truth()
+                if truth is not None:
+                    self._publish_truth(self._truth_cdr(stamp_ns, _truth_values(truth)))
         if self.cycle_hook is not None:
             self._step_hook(stamp_ns, fb)
 
@@ -495,20 +515,20 @@ class DriverCycle:
             reason, self._lost_participant = self._lost_participant, ""
             self._safe_stop(reason, stop_now=False)
         if self.safe_stop_active:
-            if outcome is not Outcome.NONE:
+            if outcome is not _NONE:
                 stats.ignored_safe_stop += 1
             return 0.0
-        if outcome is Outcome.ON_TIME or outcome is Outcome.LATE_APPLIED:
-            if self.drive_state is DriveState.OPERATION_ENABLED:
+        if outcome is _ON_TIME or outcome is _LATE_APPLIED:
+            if self.drive_state is _ENABLED:
                 self.watchdog.feed(deadline_ns)
             if sel.last_clamped:
                 self._note_clamp(deadline_ns)
-        elif outcome is Outcome.NON_FINITE:
+        elif outcome is _NON_FINITE:
             if self.config.nan_policy == "safe_stop":
                 self._safe_stop("non-finite current command (NaN/inf)", stop_now=False)
                 return 0.0
             self.rejected_commands += 1
-        elif outcome is Outcome.NONE and self.watchdog.running:
+        elif outcome is _NONE and self.watchdog.running:
             stats.missing += 1
         if self.watchdog.check(deadline_ns):
             silence_ms = (deadline_ns - self.watchdog.last_fresh_ns) / 1e6
@@ -581,7 +601,7 @@ class DriverCycle:
                     f"drive fault 0x{fb.error_code:04X}: {fb.fault_text or 'no text'}",
                     stop_now=True,
                 )
-            if state is not DriveState.OPERATION_ENABLED:
+            if state is not _ENABLED:
                 self.watchdog.stand_down()
             self.drive_state = state
         key = (state, fb.statusword & ~_PER_CYCLE_STATUS_BITS, fb.error_code, fb.fault_text,
@@ -765,11 +785,11 @@ class DriverNode(EvrrNode):
         logger = self.get_logger()
         self.cycle = DriverCycle(
             drive, config,
-            publish_state=self._pub_state.publish,
+            publish_state=raw_publish(self._pub_state),
             publish_status=self._publish_status_acked if config.lockstep
             else self._pub_status.publish,
-            publish_truth=self._pub_truth.publish if self._pub_truth is not None else None,
-            publish_command=self._pub_command.publish,
+            publish_truth=raw_publish(self._pub_truth) if self._pub_truth is not None else None,
+            publish_command=raw_publish(self._pub_command),
             log=self._log,
             cycle_hook=cycle_hook,
             epoch_offset_ns=0 if config.lockstep else None,  # lockstep: stamps are sim time

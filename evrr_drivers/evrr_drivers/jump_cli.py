@@ -347,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         codes = launcher.stop()
         print(f"[evrr_jump] nodes stopped: {codes}", flush=True)
+        interrupted.ignore_further()  # the stop is done; the report and plot are quick
     if interrupted.is_set():
         print(f"[evrr_jump] {interrupted.name}: run stopped, pipeline shut down "
               f"(bag: {bag_dir})", file=sys.stderr, flush=True)

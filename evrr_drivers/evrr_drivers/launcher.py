@@ -243,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
             break
         time.sleep(0.1)
     codes = launcher.stop()
+    stop.ignore_further()
     if failed is not None:
         print(failure_report(failed, "; stopped the others"), file=sys.stderr)
         return failure_exit_code(failed)

@@ -76,6 +76,13 @@ class StopRequest:
     def is_set(self) -> bool:
         return self.signum != 0
 
+    def ignore_further(self) -> None:
+        """Once the stop is done: further signals are ignored. (At exit the interpreter
+        puts Python-level handlers back to the default, under which a late SIGTERM of a
+        burst would kill the process and change its exit code.)"""
+        for s in self.STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+
     @property
     def name(self) -> str:
         return signal.Signals(self.signum).name if self.signum else ""
@@ -242,4 +249,5 @@ def run_nodes(
                 print(f"error during close: {exc}", file=sys.stderr)
                 code = code or EXIT_RUNTIME_ERROR
         shutdown_rclpy(exec_, list(reversed(nodes)), code)
+        stop.ignore_further()
     return code

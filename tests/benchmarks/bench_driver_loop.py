@@ -131,7 +131,13 @@ def _driver_cycle(node, period_ns: int):
     real rclpy publishers (the composed form, without a controller's own cost)."""
     from evrr_control.platform_params import build_platform
     from evrr_drivers.drive import make_drive
-    from evrr_drivers.driver_node import ALL_PARAM_SPECS, DriverConfig, DriverCycle, drive_config
+    from evrr_drivers.driver_node import (
+        ALL_PARAM_SPECS,
+        DriverConfig,
+        DriverCycle,
+        drive_config,
+        raw_publish,
+    )
     from evrr_msgs_py.drive import DriveRequestKind
 
     from evrr_msgs_py import topics
@@ -144,12 +150,14 @@ def _driver_cycle(node, period_ns: int):
     drive.open()
 
     def pub(spec):
-        return node.create_publisher(spec.msg_type, spec.name, spec.qos).publish
+        return node.create_publisher(spec.msg_type, spec.name, spec.qos)
 
+    # The streams as driver_node publishes them (raw_publish), the rare status via publish().
     cycle = DriverCycle(
-        drive, config, publish_state=pub(topics.MOTOR_STATE),
-        publish_status=pub(topics.DRIVE_STATUS), publish_truth=pub(topics.SIM_TRUTH),
-        publish_command=pub(topics.CURRENT_COMMAND), cycle_hook=lambda state: 1.0,
+        drive, config, publish_state=raw_publish(pub(topics.MOTOR_STATE)),
+        publish_status=pub(topics.DRIVE_STATUS).publish,
+        publish_truth=raw_publish(pub(topics.SIM_TRUTH)),
+        publish_command=raw_publish(pub(topics.CURRENT_COMMAND)), cycle_hook=lambda state: 1.0,
     )
     cycle.submit_request(DriveRequestKind.ENABLE)
     return cycle, drive

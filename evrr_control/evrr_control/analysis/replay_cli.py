@@ -39,6 +39,7 @@ EXIT_BAD_INPUT = 2
 # What a driver or controller acts on: never replayed without --commands.
 COMMAND_TOPICS = ("/evrr/current_command", "/evrr/drive_request", "/evrr/jump_command")
 DRIVER_STREAM = "/evrr/motor_state"  # a publisher of it (not ours) = a live driver
+ACK_TIMEOUT_S = 5.0  # per topic, at exit: the readers' acknowledgement of every sample
 
 
 @dataclass
@@ -173,6 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from evrr_msgs_py.runtime import EXIT_OK as RUN_OK
     from evrr_msgs_py.runtime import EvrrNode, run_node
+    from rclpy.duration import Duration
 
     stats = ReplayStats()
 
@@ -225,6 +227,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     self.pubs[m.topic].publish(m.data)
                     stats.published += 1
                 stats.wall_s = time.monotonic() - start
+                print(f"all {stats.published} messages published; staying up {args.linger:g} s",
+                      flush=True)
                 self._stop.wait(args.linger)
                 self.request_exit(RUN_OK)
             except Exception as exc:  # report, and end the process with a failure code
@@ -234,6 +238,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         def close(self) -> None:
             self._stop.set()
             self._thread.join(timeout=2.0)
+            # Reliable samples still unacknowledged die with their writer: let every reader
+            # have them before the process ends (bounded).
+            for name, pub in self.pubs.items():
+                if not pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)):
+                    print(f"warning: {name}: not every reader acknowledged every sample "
+                          f"within {ACK_TIMEOUT_S:g} s", file=sys.stderr, flush=True)
 
     code = run_node(ReplayNode, ["replay", *ros_args])
     print(f"published {stats.published} of {len(messages)} messages in {stats.wall_s:.3f} s "

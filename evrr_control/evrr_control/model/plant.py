@@ -27,7 +27,11 @@ Phases:
   M J y_a_d + m q2_d, is conserved through the impulse, so the knee is jolted into flexion.
 
 Integration: fixed-step RK4, ``params.substeps`` substeps per ``dt``, motor torque held over the
-period; deterministic, pure-float inner loop (no arrays allocated per step).
+period; deterministic, pure-float inner loop (no arrays allocated per step).  For the 1 kHz
+budget the right-hand side is fused (the leg's terms as polynomials in 1 + cos q2, k(q2)
+inlined) and the substeps without a phase switch run in locals with the evaluation inlined; the
+algorithm is unchanged, within 1e-9 of the reference it replaced over a whole jump
+(tests/test_model_plant_reference.py keeps that reference).
 """
 
 from __future__ import annotations
@@ -105,7 +109,7 @@ class PlatformPlant:
         self._k_hs = params.hard_stop_stiffness
         self._d_hs = params.hard_stop_damping
         self._e = params.ground_restitution
-        self._accel, self._stance_qdd, self._kin = self._build_accel()
+        self._accel, self._stance_run, self._flight_run, self._kin = self._build_accel()
         self.reset(q2_0)
 
     @classmethod
@@ -119,19 +123,22 @@ class PlatformPlant:
     # -- dynamics ---------------------------------------------------------------------------
     def _build_accel(self) -> tuple[Callable[[float, float, float, float, bool],
                                              tuple[float, float, float, float]],
-                                    Callable[[float, float, float], float],
+                                    Callable[..., tuple[float, float, float, float, int]],
+                                    Callable[..., tuple[float, float, float, float, int]],
                                     Callable[[float], tuple[float, float, float, float]]]:
-        """The right-hand side as closures over constants: (accel, stance_qdd, kin).
+        """The right-hand side as closures over constants: (accel, stance_run, flight_run,
+        kin).
 
         Fused for the 1 kHz path: the leg's terms as polynomials in e = 1 + cos q2
         (Leg.plant_coefficients) and, for a ball screw on a crank (stroke_law) or a fixed
         ratio, k and k' inlined, so an evaluation is one cos, one sin, two sqrt and ~70 float
-        operations with no call or tuple in between (the calls into Leg.make_plant_terms and
-        ratio_and_derivative, and the quantities the caller drops, were ~2/3 of the cost).
-        Other transmissions are called (ratio_and_derivative or ratio/ratio_derivative).
-        stance_qdd is accel's stance q2_dd alone (no J', no ground force: the RK4 stages
-        need neither); the two must stay the same formulas.  kin gives the reported
-        kinematics (PlantState).
+        operations with no call or tuple in between (the former calls into
+        Leg.make_plant_terms and ratio_and_derivative, with the terms accel dropped, cost
+        about as much again).  Other transmissions are called (ratio_and_derivative, or
+        ratio and ratio_derivative).
+        stance_run and flight_run integrate substeps with accel's stance / flight branch
+        inlined (they must stay the same statements: the fast paths and _advance then give the
+        same numbers); kin gives the reported kinematics (PlantState).
         """
         co = self.leg.plant_coefficients()
         L12, H0, H1, P0, Ps, K1, K2 = co.L12, co.H0, co.H1, co.P0, co.Ps, co.K1, co.K2
@@ -211,43 +218,169 @@ class PlatformPlant:
             inv_det = 1.0 / (M * m - MJ * MJ)
             return (M * fq - MJ * fy) * inv_det, (m * fy - MJ * fq) * inv_det, 0.0, tau_j
 
-        def stance_qdd(q: float, qd: float, tau_m: float) -> float:
-            """accel(q, qd, 0, tau_m, False)[0], without what only the ground force needs."""
-            cq = cos(q)
-            sq = sin(q)
-            e = 1.0 + cq
-            ih = 1.0 / sqrt(H0 + H1 * e)
-            iH = ih * ih
-            hp = nL12 * sq * ih
-            N = ((N3 * e + N2) * e + N1) * e + N0
-            iH2 = iH * iH
-            if crank:
-                if rotated:
-                    cth, sth = cq * cd + sq * sd, sq * cd - cq * sd
-                else:
-                    cth, sth = cq, sq
-                iL2 = 1.0 / (A + B * cth)
-                iL = sqrt(iL2)
-                k = nC1 * sth * iL
-                kp = -iL * (C1 * cth + C2 * sth * sth * iL2)
-            elif fixed:
-                k, kp = k_fixed, 0.0
-            else:
-                k, kp = ratio(q)
-            tau = k * tau_m * (eta if tau_m * qd >= 0.0 else inv_eta)
-            if q < q_min:
-                t_hs = k_hs * (q_min - q) - d_hs * qd
-                if t_hs > 0.0:
-                    tau += t_hs
-            elif q > q_max:
-                t_hs = -k_hs * (q - q_max) - d_hs * qd
-                if t_hs < 0.0:
-                    tau += t_hs
-            vh = hp * qd
-            f_fr = -(cv * vh + cc * vh / (abs(vh) + v_eps))
-            return (tau + f_fr * hp + g * sq * ih * (K1 - (T0 + Ts * e) * iH)
-                    - 0.5 * (sq * iH2 * (L4 * N * iH - ((dN3 * e + dN2) * e + N1))
-                             + Jr2 * k * kp) * qd * qd) / (N * iH2 + Jr * k * k)
+        consts = (H0, H1, K1, K2, N0, N1, N2, N3, dN2, dN3, T0, Ts, nL12, L4, crank, fixed,
+                  k_fixed, rotated, A, B, C1, nC1, C2, cd, sd, Mg, Jr, Jr2, g, eta, inv_eta,
+                  cv, cc, v_eps, q_min, q_max, k_hs, d_hs)
+
+        def stance_run(q: float, qd: float, a1: float, fg0: float, h: float, tau_m: float,
+                       n: int) -> tuple[float, float, float, float, int]:
+            """Up to n RK4 stance substeps from (q, qd) whose first stage (q2_dd a1, ground
+            force fg0) is known; returns (q, qd, a1, fg0, substeps left).  Stops before a
+            substep that starts or ends with the ground force <= 0 (take-off).
+
+            The right-hand side is accel's stance branch, statement for statement (the same
+            numbers), written once inside a loop over the stages and with every constant a
+            local: no call per evaluation (the three stages and the end of a substep, where
+            the ground force is needed for the take-off test, are one code path).
+            """
+            (H0, H1, K1, K2, N0, N1, N2, N3, dN2, dN3, T0, Ts, nL12, L4, crank, fixed,
+             k_fixed, rotated, A, B, C1, nC1, C2, cd, sd, Mg, Jr, Jr2, g, eta, inv_eta,
+             cv, cc, v_eps, q_min, q_max, k_hs, d_hs) = consts
+            hh = 0.5 * h
+            s = h / 6.0
+            a2 = a3 = qd2 = qd3 = fg1 = 0.0
+            while n and fg0 > 0.0:
+                qs, qds = q + hh * qd, qd + hh * a1  # stage 2
+                stage = 2
+                while True:
+                    cq = cos(qs)
+                    sq = sin(qs)
+                    e = 1.0 + cq
+                    ih = 1.0 / sqrt(H0 + H1 * e)
+                    iH = ih * ih
+                    hp = nL12 * sq * ih
+                    t = (T0 + Ts * e) * iH
+                    g1 = ih * (K1 - t)
+                    MJ = -sq * g1
+                    N = ((N3 * e + N2) * e + N1) * e + N0
+                    iH2 = iH * iH
+                    if crank:
+                        if rotated:
+                            cth, sth = cq * cd + sq * sd, sq * cd - cq * sd
+                        else:
+                            cth, sth = cq, sq
+                        iL2 = 1.0 / (A + B * cth)
+                        iL = sqrt(iL2)
+                        k = nC1 * sth * iL
+                        kp = -iL * (C1 * cth + C2 * sth * sth * iL2)
+                    elif fixed:
+                        k, kp = k_fixed, 0.0
+                    else:
+                        k, kp = ratio(qs)
+                    m = N * iH2 + Jr * k * k
+                    dm = sq * iH2 * (L4 * N * iH - ((dN3 * e + dN2) * e + N1)) + Jr2 * k * kp
+                    tau = k * tau_m * (eta if tau_m * qds >= 0.0 else inv_eta)
+                    if qs < q_min:
+                        t_hs = k_hs * (q_min - qs) - d_hs * qds
+                        if t_hs > 0.0:
+                            tau += t_hs
+                    elif qs > q_max:
+                        t_hs = -k_hs * (qs - q_max) - d_hs * qds
+                        if t_hs < 0.0:
+                            tau += t_hs
+                    vh = hp * qds
+                    f_fr = -(cv * vh + cc * vh / (abs(vh) + v_eps))
+                    qdsq = qds * qds
+                    a = (tau + f_fr * hp - g * MJ - 0.5 * dm * qdsq) / m
+                    if stage == 2:
+                        a2, qd2 = a, qds
+                        qs, qds = q + hh * qds, qd + hh * a
+                    elif stage == 3:
+                        a3, qd3 = a, qds
+                        qs, qds = q + h * qds, qd + h * a
+                    elif stage == 4:  # the substep's end, evaluated next
+                        qs = q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qds)
+                        qds = qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a)
+                    else:
+                        MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1
+                        fg1 = MJ * a + MJp * qdsq + Mg - f_fr
+                        break
+                    stage += 1
+                if fg1 <= 0.0:
+                    break  # take-off inside this substep: _advance redoes it and locates it
+                q, qd, a1, fg0 = qs, qds, a, fg1
+                n -= 1
+            return q, qd, a1, fg0, n
+
+        def flight_run(q: float, qd: float, ya: float, yad: float, h: float, tau_m: float,
+                       n: int) -> tuple[float, float, float, float, int]:
+            """Up to n RK4 flight substeps; returns (q, qd, ya, yad, substeps left).  Stops
+            before a substep that ends below the ground (touchdown).  accel's flight branch,
+            statement for statement, inlined once in a loop over the four stages."""
+            (H0, H1, K1, K2, N0, N1, N2, N3, dN2, dN3, T0, Ts, nL12, L4, crank, fixed,
+             k_fixed, rotated, A, B, C1, nC1, C2, cd, sd, Mg, Jr, Jr2, g, eta, inv_eta,
+             cv, cc, v_eps, q_min, q_max, k_hs, d_hs) = consts
+            hh = 0.5 * h
+            s = h / 6.0
+            a1 = b1 = a2 = b2 = a3 = b3 = qd2 = qd3 = yd2 = yd3 = 0.0
+            while n:
+                qs, qds, yds = q, qd, yad  # stage 1
+                stage = 1
+                while True:
+                    cq = cos(qs)
+                    sq = sin(qs)
+                    e = 1.0 + cq
+                    ih = 1.0 / sqrt(H0 + H1 * e)
+                    iH = ih * ih
+                    hp = nL12 * sq * ih
+                    t = (T0 + Ts * e) * iH
+                    g1 = ih * (K1 - t)
+                    MJ = -sq * g1
+                    N = ((N3 * e + N2) * e + N1) * e + N0
+                    iH2 = iH * iH
+                    if crank:
+                        if rotated:
+                            cth, sth = cq * cd + sq * sd, sq * cd - cq * sd
+                        else:
+                            cth, sth = cq, sq
+                        iL2 = 1.0 / (A + B * cth)
+                        iL = sqrt(iL2)
+                        k = nC1 * sth * iL
+                        kp = -iL * (C1 * cth + C2 * sth * sth * iL2)
+                    elif fixed:
+                        k, kp = k_fixed, 0.0
+                    else:
+                        k, kp = ratio(qs)
+                    m = N * iH2 + Jr * k * k
+                    dm = sq * iH2 * (L4 * N * iH - ((dN3 * e + dN2) * e + N1)) + Jr2 * k * kp
+                    tau = k * tau_m * (eta if tau_m * qds >= 0.0 else inv_eta)
+                    if qs < q_min:
+                        t_hs = k_hs * (q_min - qs) - d_hs * qds
+                        if t_hs > 0.0:
+                            tau += t_hs
+                    elif qs > q_max:
+                        t_hs = -k_hs * (qs - q_max) - d_hs * qds
+                        if t_hs < 0.0:
+                            tau += t_hs
+                    vh = yds + hp * qds
+                    f_fr = -(cv * vh + cc * vh / (abs(vh) + v_eps))
+                    qdsq = qds * qds
+                    fq = tau + f_fr * hp - g * MJ - 0.5 * dm * qdsq
+                    MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1
+                    fy = f_fr - Mg - MJp * qdsq
+                    inv_det = 1.0 / (M * m - MJ * MJ)
+                    a = (M * fq - MJ * fy) * inv_det
+                    b = (m * fy - MJ * fq) * inv_det
+                    if stage == 1:
+                        a1, b1 = a, b
+                        qs, qds, yds = q + hh * qd, qd + hh * a, yad + hh * b
+                    elif stage == 2:
+                        a2, b2, qd2, yd2 = a, b, qds, yds
+                        qs, qds, yds = q + hh * qds, qd + hh * a, yad + hh * b
+                    elif stage == 3:
+                        a3, b3, qd3, yd3 = a, b, qds, yds
+                        qs, qds, yds = q + h * qds, qd + h * a, yad + h * b
+                    else:
+                        break
+                    stage += 1
+                ya1 = ya + s * (yad + 2.0 * yd2 + 2.0 * yd3 + yds)
+                if ya1 < 0.0:
+                    break  # touchdown inside this substep: _advance redoes it and locates it
+                q, qd, ya, yad = (q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qds),
+                                  qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a), ya1,
+                                  yad + s * (b1 + 2.0 * b2 + 2.0 * b3 + b))
+                n -= 1
+            return q, qd, ya, yad, n
 
         def kin(q: float) -> tuple[float, float, float, float]:
             """(y_CoM above the foot, J, hip height above the foot, k) at q2."""
@@ -269,7 +402,7 @@ class PlatformPlant:
             return ((P0 + Ps * e + m3 * H) * ih * inv_m,
                     -sq * ih * (K1 - (T0 + Ts * e) * ih * ih) * inv_m, H * ih, k)
 
-        return accel, stance_qdd, kin
+        return accel, stance_run, flight_run, kin
 
     def _rk4_stance(self, q: float, qd: float, h: float, tau_m: float,
                     a1: float) -> tuple[float, float]:
@@ -304,61 +437,27 @@ class PlatformPlant:
                 yad + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4))
 
     def _stance_substeps(self, h: float, tau_m: float, n: int) -> int:
-        """Up to n stance substeps with the state in locals: _advance's stance branch (the
-        same arithmetic, so the same numbers) without its per-substep calls, tuples and
-        attribute traffic.  Stops before a substep in which the foot leaves the ground and
-        returns how many substeps are left: _advance takes that one from the same state
-        (its first stage is handed over in _k1) and locates the take-off."""
-        qdd, acc = self._stance_qdd, self._accel
+        """Up to n stance substeps with the state in locals (stance_run): _advance's stance
+        branch, the same arithmetic, without its per-substep calls, tuples and attribute
+        traffic.  Stops before a substep in which the foot leaves the ground and returns how
+        many substeps are left: _advance takes that one from the same state (its first stage
+        is handed over in _k1) and locates the take-off."""
         q, qd = self._q, self._qd
         if self._k1 is not None:
             a1, fg0 = self._k1
         else:
-            a1, _, fg0, _ = acc(q, qd, 0.0, tau_m, False)
-        hh = 0.5 * h
-        s = h / 6.0
-        while n and fg0 > 0.0:
-            q2, qd2 = q + hh * qd, qd + hh * a1
-            a2 = qdd(q2, qd2, tau_m)
-            q3, qd3 = q + hh * qd2, qd + hh * a2
-            a3 = qdd(q3, qd3, tau_m)
-            q4, qd4 = q + h * qd3, qd + h * a3
-            a4 = qdd(q4, qd4, tau_m)
-            q1 = q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qd4)
-            qd1 = qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            a_end, _, fg1, _ = acc(q1, qd1, 0.0, tau_m, False)
-            if fg1 <= 0.0:
-                break  # take-off inside this substep: _advance redoes it and locates it
-            q, qd, a1, fg0 = q1, qd1, a_end, fg1
-            n -= 1
+            a1, _, fg0, _ = self._accel(q, qd, 0.0, tau_m, False)
+        q, qd, a1, fg0, n = self._stance_run(q, qd, a1, fg0, h, tau_m, n)
         self._q, self._qd = q, qd
         self._k1 = (a1, fg0)
         return n
 
     def _flight_substeps(self, h: float, tau_m: float, n: int) -> int:
-        """Up to n flight substeps in locals, as _advance's flight branch; stops before the
-        substep that ends below the ground and returns how many are left (_advance redoes
-        that one and locates the touchdown)."""
-        acc = self._accel
-        q, qd, ya, yad = self._q, self._qd, self._ya, self._yad
-        hh = 0.5 * h
-        s = h / 6.0
-        while n:
-            a1, b1, _, _ = acc(q, qd, yad, tau_m, True)
-            q2, qd2, yd2 = q + hh * qd, qd + hh * a1, yad + hh * b1
-            a2, b2, _, _ = acc(q2, qd2, yd2, tau_m, True)
-            q3, qd3, yd3 = q + hh * qd2, qd + hh * a2, yad + hh * b2
-            a3, b3, _, _ = acc(q3, qd3, yd3, tau_m, True)
-            q4, qd4, yd4 = q + h * qd3, qd + h * a3, yad + h * b3
-            a4, b4, _, _ = acc(q4, qd4, yd4, tau_m, True)
-            ya1 = ya + s * (yad + 2.0 * yd2 + 2.0 * yd3 + yd4)
-            if ya1 < 0.0:
-                break
-            q, qd, ya, yad = (q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qd4),
-                              qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4), ya1,
-                              yad + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4))
-            n -= 1
-        self._q, self._qd, self._ya, self._yad = q, qd, ya, yad
+        """Up to n flight substeps in locals (flight_run), as _advance's flight branch; stops
+        before the substep that ends below the ground and returns how many are left
+        (_advance redoes that one and locates the touchdown)."""
+        self._q, self._qd, self._ya, self._yad, n = self._flight_run(
+            self._q, self._qd, self._ya, self._yad, h, tau_m, n)
         return n
 
     def _touchdown(self, q: float, qd: float, yad: float) -> None:

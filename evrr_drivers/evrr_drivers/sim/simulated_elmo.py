@@ -31,6 +31,12 @@ VELOCITY_SOURCES = ("encoder", "plant")
 RPM = 2.0 * math.pi / 60.0
 
 _POWERED = (DriveState.SWITCHED_ON, DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
+# Enum members as module globals for step(): on CPython 3.11 `DriveState.X` takes EnumType's
+# slow attribute path (~0.3 us a lookup).
+_ENABLED = DriveState.OPERATION_ENABLED
+_QUICK_STOP_ACTIVE = DriveState.QUICK_STOP_ACTIVE
+_FAULT_REACTION = DriveState.FAULT_REACTION_ACTIVE
+_CST = ModesOfOperation.CYCLIC_SYNC_TORQUE
 
 
 @dataclass(frozen=True)
@@ -273,7 +279,7 @@ class SimulatedElmoDrive:
         state_at_sync = plant.state
         time_at_sync = self.steps * self._dt  # self.time
         bus_ok = self.bus_voltage >= self._undervoltage
-        if sm.state is DriveState.FAULT_REACTION_ACTIVE:
+        if sm.state is _FAULT_REACTION:
             sm.fault_reaction_done()  # the reaction (power stage off) took one period
         sm.apply_controlword(controlword, reset_allowed=bus_ok)
         omega = state_at_sync.omega_m
@@ -295,8 +301,8 @@ class SimulatedElmoDrive:
         i = self.iq_actual
         limited = False
         state = sm.state
-        cst = self.mode_of_operation == ModesOfOperation.CYCLIC_SYNC_TORQUE
-        if state is DriveState.OPERATION_ENABLED and cst:
+        cst = self.mode_of_operation == _CST
+        if state is _ENABLED and cst:
             i_cmd = target * self._amp_per_permille  # units.permille_to_amps(target)
             if abs(i_cmd) > self._trip:
                 sm.trigger_fault(ERROR_OVERCURRENT,
@@ -315,7 +321,7 @@ class SimulatedElmoDrive:
                 elif i < -limit:
                     i, limited = -limit, True
                 self.iq_reference = i_ref
-        elif state is DriveState.QUICK_STOP_ACTIVE:
+        elif state is _QUICK_STOP_ACTIVE:
             # Torque ramps to zero; the target is ignored.
             step = self._qs_step
             i = i - step if i > step else i + step if i < -step else 0.0
@@ -327,7 +333,7 @@ class SimulatedElmoDrive:
         self.motor_torque = tau = self._kt * i
         ps = plant.step(tau)
         self.steps += 1
-        if state is DriveState.QUICK_STOP_ACTIVE and i == 0.0:
+        if state is _QUICK_STOP_ACTIVE and i == 0.0:
             sm.quick_stop_done()
         # Statusword flags for this period.
         sm.voltage_present = bus_ok
@@ -336,10 +342,10 @@ class SimulatedElmoDrive:
         sm.warning = abs(ps.omega_m) > 0.9 * self._overspeed \
             or self.bus_voltage < 1.1 * self._undervoltage
         st = sm.state
-        if st is DriveState.OPERATION_ENABLED:
+        if st is _ENABLED:
             sm.target_reached = abs(i - self.iq_reference) <= 0.01 * self._peak
         else:
-            sm.target_reached = st is DriveState.QUICK_STOP_ACTIVE and i == 0.0
+            sm.target_reached = st is _QUICK_STOP_ACTIVE and i == 0.0
         # Sensors.
         units = self.units
         position = units.rad_to_counts(ps.theta_m + self._encoder_offset)  # _read_encoder
