@@ -21,7 +21,7 @@ setup(
     # rclpy and the message packages come from apt on a ROS machine and from the
     # ros-jazzy-* wheels elsewhere (ros2_ws/requirements.lock); not listed here so
     # that an apt ROS install is not shadowed by pip.
-    install_requires=["numpy", "scipy", "matplotlib", "PyYAML", "tqdm", "mcap", "rosbags", "evrr_msgs_py"],
+    install_requires=["numpy", "scipy", "matplotlib", "PyYAML", "mcap", "rosbags", "evrr_msgs_py"],
     python_requires=">=3.11",
     zip_safe=True,
     maintainer="EVRR-K developers",

@@ -13,8 +13,8 @@ seen, from the samples stamped up to it: what arrives in which order on the two 
 not change it.
 
 With use_sim_time (the driver's lockstep clock) the monitor is a lockstep participant: its
-permit on /evrr/lockstep is how far it has recorded the driver's streams (the newest motor state,
-and no further than the newest ground truth of a simulated drive) plus lockstep_lead_ms, and
+permit on /evrr/lockstep is how far it has recorded the 1 kHz streams (the newest motor state,
+and no further than the newest ground truth and the newest command) plus lockstep_lead_ms, and
 it holds that permit while the bag writer has more than PERMIT_MAX_QUEUED messages queued. So
 the driver can never be more than the lead ahead of the recording: with 10 s of history in every writer and reader
 of the stream (qos.STATE_STREAM, subscription_depth), no sample can be overwritten before it
@@ -35,7 +35,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from evrr_msgs_py.drain import drain
-from evrr_msgs_py.drive import ContractError, CurrentCommand, MotorState
+from evrr_msgs_py.drive import ContractError, CurrentCommand, DriveStatus, MotorState
 from evrr_msgs_py.jump import JumpReport, PhaseTransition
 from evrr_msgs_py.knee import ComVelocity, JointPower, KneeState
 from evrr_msgs_py.lockstep import PermitPublisher
@@ -141,7 +141,9 @@ class MonitorNode(EvrrNode):
         self._report_sent = False
         self._report_due_ns: int | None = None  # terminal transition waiting for its samples
         self._last_state_ns = -1
-        self._truth_writer_seen = False
+        self._writers_seen: set[str] = set()
+        self._last_command_ns = -1
+        self._drive_safe_stopped = False
         self.last_report: JumpReport | None = None
         self.bad_samples = 0
         self.commands = 0
@@ -217,7 +219,9 @@ class MonitorNode(EvrrNode):
         return BagRecorder(self, writer, others, depth_floor=int(values["subscription_depth"]),
                            message_info=values["executor"] != "events" and not self.lockstep,
                            now_ns=self._now_ns, lockstep=self.lockstep,
-                           stamp_watch=(topics.SIM_TRUTH.name,) if self.lockstep else ())
+                           stamp_watch=(topics.SIM_TRUTH.name,) if self.lockstep else (),
+                           taps={topics.DRIVE_STATUS.name: self._on_drive_status}
+                           if self.lockstep else None)
 
     # -- lockstep -----------------------------------------------------------------------------
     def _update_permit(self) -> None:
@@ -239,16 +243,30 @@ class MonitorNode(EvrrNode):
         if rec is None or not self.lockstep:
             return newest
         truth = rec.newest_stamp_ns(topics.SIM_TRUTH.name)
-        if truth >= 0 or self._truth_published():
+        if truth >= 0 or self._published(topics.SIM_TRUTH.name):
             newest = min(newest, truth)
+        # On the lockstep clock every state is answered by a command (the driver waits for
+        # it), so the command stream is recorded no further than this either, until a safe
+        # stop: then the command source may be gone (the driver goes on without it).
+        if not self._drive_safe_stopped and (
+                self._last_command_ns >= 0 or self._published(topics.CURRENT_COMMAND.name)):
+            newest = min(newest, self._last_command_ns)
         return newest
 
-    def _truth_published(self) -> bool:
-        """A sim_truth writer is in the graph (a simulated drive): its stream counts from
-        the first cycle, even before its first sample is recorded."""
-        if not self._truth_writer_seen:
-            self._truth_writer_seen = self.count_publishers(topics.SIM_TRUTH.name) > 0
-        return self._truth_writer_seen
+    def _on_drive_status(self, data: bytes) -> None:
+        try:
+            status = DriveStatus.from_msg(deserialize_message(data, topics.DRIVE_STATUS.msg_type))
+        except Exception as exc:  # not the contract: the permit keeps waiting for commands
+            self._warn(f"drive status not understood: {exc}")
+            return
+        self._drive_safe_stopped = status.safe_stop
+
+    def _published(self, topic: str) -> bool:
+        """A writer of topic is in the graph (a simulated drive's truth, the command
+        source): its stream counts from the first cycle, before its first sample arrives."""
+        if topic not in self._writers_seen and self.count_publishers(topic) > 0:
+            self._writers_seen.add(topic)
+        return topic in self._writers_seen
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_motor_state(self, msg) -> None:
@@ -294,6 +312,7 @@ class MonitorNode(EvrrNode):
         try:
             self.last_command = CurrentCommand.from_msg(msg)
             self.commands += 1
+            self._last_command_ns = max(self._last_command_ns, self.last_command.answers_stamp_ns)
         except ContractError as exc:
             self._warn(f"current command not understood: {exc}")
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import struct
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
 from evrr_msgs_py.drain import drain
@@ -129,15 +129,18 @@ class BagRecorder:
     publish time equals it. lockstep: the 1 kHz streams subscribed transient-local
     (topics.stream_qos), as their lockstep writers offer them. stamp_watch: header-stamped
     topics whose newest recorded header.stamp is kept (newest_stamp_ns), for a recorder that
-    must know how far each stream has been recorded.
+    must know how far each stream has been recorded. taps: per topic, a callable given each
+    recorded message's bytes after it is written (the recorder's node reading along).
     """
 
     def __init__(self, node: Node, writer: McapBagWriter,
                  topics: Iterable[TopicSpec] = ALL_TOPICS,
                  depth_floor: int = DEFAULT_DEPTH_FLOOR, message_info: bool = False,
                  now_ns: Callable[[], int] = time.time_ns, lockstep: bool = False,
-                 stamp_watch: Iterable[str] = ()) -> None:
+                 stamp_watch: Iterable[str] = (),
+                 taps: Mapping[str, Callable[[bytes], None]] | None = None) -> None:
         self.node = node
+        self._taps = dict(taps or {})
         self._newest_stamp: dict[str, int] = {name: -1 for name in stamp_watch}
         self.writer = writer
         self._now_ns = now_ns
@@ -198,6 +201,9 @@ class BagRecorder:
         newest = self._newest_stamp.get(spec.name)
         if newest is not None:
             self._newest_stamp[spec.name] = max(newest, header_stamp_ns(data))
+        tap = self._taps.get(spec.name)
+        if tap is not None:
+            tap(data)
 
     def record(self, spec: TopicSpec, data: bytes, log_time_ns: int | None = None) -> bool:
         """Write a message that did not come through the recorder's own subscriptions (the
