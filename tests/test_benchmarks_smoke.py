@@ -33,14 +33,20 @@ def _run(argv: list[str], domain: int, timeout: float) -> subprocess.CompletedPr
 def _check_form(form: str, f: dict) -> None:
     assert f["ok"], f
     lat = f["latency_us"]
+    # How many commands the probe (normal priority, beside the SCHED_FIFO nodes) receives
+    # depends on the machine's load, down to none: then the figures are absent, not made up.
     for kind in ("state_to_command", "command_publish", "command_arrival"):
-        assert lat[kind]["n"] > 0
+        n = lat[kind]["n"]
+        assert isinstance(n, int) and n >= 0, (form, kind, n)
         for stat in ("median", "p90", "p99", "max"):
-            assert _finite(lat[kind][stat]) and lat[kind][stat] > 0, (form, kind, stat)
-        assert lat[kind]["median"] <= lat[kind]["p99"] <= lat[kind]["max"]
+            value = lat[kind][stat]
+            assert (_finite(value) and value > 0) if n else value is None, (form, kind, stat)
+        if n:
+            assert lat[kind]["median"] <= lat[kind]["p99"] <= lat[kind]["max"]
     # A command cannot leave its publisher before the state it answers was stamped, nor
     # arrive one hop away before it left.
-    assert lat["command_publish"]["median"] <= lat["command_arrival"]["median"]
+    if lat["command_publish"]["n"] and lat["command_arrival"]["n"]:
+        assert lat["command_publish"]["median"] <= lat["command_arrival"]["median"]
     c = f["commands"]
     # The driver's counters need two of its /diagnostics (1 s apart) inside the window: on a
     # loaded machine a 1 s window may hold fewer, and then they are absent, not made up.

@@ -309,25 +309,20 @@ def _run(argv: list[str], ros_domain: int, timeout: float = 120.0) -> subprocess
                           capture_output=True, text=True, timeout=timeout)
 
 
-def test_evrr_jump_wrong_type_set_exits_2_before_anything_starts(tmp_path, ros_domain) -> None:
+@pytest.mark.parametrize(("override", "said"), [
+    ("jump_controller:q2_0=abc", "node 'jump_controller': --set jump_controller:q2_0=abc: "
+     "parameter 'q2_0' must be float ([-3.14159, 0] rad), got str 'abc'"),
+    ("jump_controller:q2_00=-2.0", "unknown parameter 'q2_00' of node 'jump_controller' (did "
+     "you mean 'q2_0'?); known: "),
+], ids=["wrong_type", "unknown"])
+def test_evrr_jump_bad_set_exits_2_before_anything_starts(override, said, tmp_path,
+                                                          ros_domain) -> None:
     run = tmp_path / "run"
-    proc = _run(["evrr_jump", "--set", "jump_controller:q2_0=abc", "--out-dir", str(run),
-                 "--no-plot"], ros_domain)
+    proc = _run(["evrr_jump", "--set", override, "--out-dir", str(run), "--no-plot"],
+                ros_domain)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 2, out[-3000:]
-    assert ("node 'jump_controller': --set jump_controller:q2_0=abc: parameter 'q2_0' must be "
-            "float ([-3.14159, 0] rad), got str 'abc'") in proc.stderr, out[-3000:]
-    assert "starting pipeline" not in out and not run.exists(), out[-3000:]
-
-
-def test_evrr_jump_unknown_set_exits_2_before_anything_starts(tmp_path, ros_domain) -> None:
-    run = tmp_path / "run"
-    proc = _run(["evrr_jump", "--set", "jump_controller:q2_00=-2.0", "--out-dir", str(run),
-                 "--no-plot"], ros_domain)
-    out = proc.stdout + proc.stderr
-    assert proc.returncode == 2, out[-3000:]
-    assert ("unknown parameter 'q2_00' of node 'jump_controller' (did you mean 'q2_0'?); "
-            "known: ") in proc.stderr, out[-3000:]
+    assert said in proc.stderr, out[-3000:]
     assert "starting pipeline" not in out and not run.exists(), out[-3000:]
 
 
