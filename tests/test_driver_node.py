@@ -11,7 +11,6 @@ comes first (see executor resolution test below), so `-p` cannot override driver
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import itertools
 import math
 import os
@@ -43,6 +42,7 @@ from evrr_drivers.driver_node import (
 )
 from evrr_drivers.loop_stats import LoopStats
 from evrr_drivers.sim.simulated_elmo import ERROR_OVERCURRENT
+from evrr_msgs_py.domain_lease import try_lease
 from evrr_msgs_py.drive import (
     DRIVE_STATUS_NAME,
     CurrentCommand,
@@ -686,11 +686,9 @@ def leased_domain() -> Iterator[int]:
     for domain in topic_domains():
         if domain in _OCCUPIED:
             continue
-        lock = open(f"/tmp/evrr_test_ros_domain_{domain}.lock", "w")  # noqa: SIM115
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            lock.close()
+        # The leases every run of ours takes (domain_lease); DOMAINS' ids are leased already.
+        lease = try_lease(domain) if OWN_RANGE else None
+        if OWN_RANGE and lease is None:
             continue
         try:
             if _graph_is_empty(domain):
@@ -698,7 +696,8 @@ def leased_domain() -> Iterator[int]:
                 return
             _OCCUPIED.add(domain)
         finally:
-            lock.close()  # releases the flock
+            if lease is not None:
+                lease.release()
     pytest.fail("no free ROS domain for this test (all leased or occupied by strangers)")
 
 

@@ -23,7 +23,7 @@ from evrr_control.recording.mcap_bag import (
     McapBagWriter,
     message_definition,
     qos_to_dict,
-    recover_bag,
+    repair_bag,
     scan_mcap,
 )
 from evrr_control.recording.recorder import BagRecorder, CdrTemplate, serialize_for_bag
@@ -252,7 +252,7 @@ def test_scan_rejects_files_that_are_not_mcap(tmp_path):
     with pytest.raises(BagFormatError, match="not an MCAP file"):
         scan_mcap(tmp_path / "text.mcap")
     with pytest.raises(BagFormatError, match=r"no \.mcap"):
-        recover_bag(tmp_path / "missing")
+        repair_bag(tmp_path / "missing")
 
 
 def test_recorder_writes_the_wire_bytes_of_raw_subscriptions(ros_session, tmp_path):
@@ -377,10 +377,10 @@ def test_sigkill_leaves_a_bag_readable_up_to_its_last_chunk(tmp_path):
     assert any("metadata.yaml missing" in p for p in read.problems)
     assert any("truncated" in p for p in read.problems)
 
-    # rosbags needs metadata.yaml and the summary: recover_bag rewrites them.
+    # rosbags needs metadata.yaml and the summary: repair_bag rewrites them.
     with pytest.raises(FileNotFoundError):
         Reader(bag)
-    summary = recover_bag(bag)
+    summary = repair_bag(bag).summary
     assert summary.message_count == len(values)
     assert (bag / "crash_0.mcap.truncated").exists()
     store = get_typestore(Stores.ROS2_JAZZY)

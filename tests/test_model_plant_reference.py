@@ -6,19 +6,19 @@ and flight substeps run in locals with the evaluation inlined.  The algorithm is
 (fixed-step RK4, substeps, the same event location), so over a whole simulated jump - the
 positioning hold, the burst, take-off, flight, touchdown, the knee sinking into its lower hard
 stop and out again - every reported quantity must stay within 1e-9 of the reference algorithm
-kept verbatim below (with its own copies of Leg.make_plant_terms and
-BallScrewCrank.ratio_and_derivative), and every phase switch must fall in the same step.
+kept verbatim below, and every phase switch must fall in the same step.  The reference takes
+the leg's terms and k(q2), k'(q2) as it did then, from Leg.make_plant_terms and
+plant._ratio_function (BallScrewCrank.ratio_and_derivative), both unchanged since 3aafb16 and
+off the fused path (the plant still uses them for the touchdown impulse and energy()).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import fields
 
 import pytest
 from evrr_control.model import (
-    BallScrewCrank,
     BallScrewParams,
     FixedRatio,
     FixedRatioParams,
@@ -26,96 +26,19 @@ from evrr_control.model import (
     LegParams,
     MotorModel,
     PlantParams,
-    default_motor,
     make_transmission,
     platform_leg,
     platform_mechanism,
 )
-from evrr_control.model.plant import PlantState, PlatformPlant
+from evrr_control.model.plant import PlantState, PlatformPlant, _ratio_function
 
-MOTOR = MotorModel(default_motor())
+from tests.test_model_plant import MOTOR
+
 TOL = 1e-9  # |new - reference| <= TOL * max(1, |reference|), every field, every step
 STEPS = 1500  # 1.5 s at 1 kHz: hold, burst, flight, landing, the lower stop
 
 
 # ---------------------------------------------------------------- the reference (verbatim)
-def _reference_terms(leg: Leg) -> Callable[[float], tuple[float, ...]]:
-    """Leg.make_plant_terms as of 3aafb16."""
-    l1, l2, a1, a2 = leg.l1, leg.l2, leg.a1, leg.a2
-    m1, m2, m3, i1, i2 = leg.m1, leg.m2, leg.m3, leg.i1, leg.i2
-    inv_m = 1.0 / leg.total_mass
-    L0 = l1 * l1 + l2 * l2
-    L12 = l1 * l2
-    A1 = m1 * a1 * a1 + i1 + m2 * l1 * l1
-    A2 = m2 * a2 * a2 + i2
-    c_uu = A1 * l2 * l2
-    c_vv = A2 * l1 * l1
-    c_uv = 2.0 * m2 * l1 * a2 * L12
-    c_ss = m3 * L12 * L12
-    B1 = m1 * a1 + m2 * l1
-    B2 = m2 * a2
-    Bs = B1 * l2 + B2 * l1
-    cos, sin, sqrt = math.cos, math.sin, math.sqrt
-
-    def terms(q: float) -> tuple[float, float, float, float, float, float, float]:
-        cq = cos(q)
-        sq = sin(q)
-        H = L0 + 2.0 * L12 * cq
-        h = sqrt(H)
-        iH = 1.0 / H
-        ih = 1.0 / h
-        ih3 = ih * iH
-        Hp = -2.0 * L12 * sq
-        Hpp = -2.0 * L12 * cq
-        u = l2 + l1 * cq
-        v = l1 + l2 * cq
-        up = -l1 * sq
-        vp = -l2 * sq
-        P = B1 * v + B2 * u
-        Pp = -Bs * sq
-        Ppp = -Bs * cq
-        ycom = (P * ih + m3 * h) * inv_m
-        J = (Pp * ih - 0.5 * P * Hp * ih3 + 0.5 * m3 * Hp * ih) * inv_m
-        Jp = (Ppp * ih - (Pp * Hp + 0.5 * P * Hpp) * ih3 + 0.75 * P * Hp * Hp * ih3 * iH
-              + 0.5 * m3 * (Hpp * ih - 0.5 * Hp * Hp * ih3)) * inv_m
-        hp = 0.5 * Hp * ih
-        uv = u * v
-        N = c_uu * u * u + c_vv * v * v - c_uv * cq * uv + c_ss * sq * sq * H
-        Np = (2.0 * (c_uu * u * up + c_vv * v * vp)
-              - c_uv * (-sq * uv + cq * (up * v + u * vp))
-              + c_ss * sq * (2.0 * cq * H + sq * Hp))
-        iH2 = iH * iH
-        m_link = N * iH2
-        dm_link = (Np - 2.0 * N * Hp * iH) * iH2
-        return ycom, J, Jp, h, hp, m_link, dm_link
-
-    return terms
-
-
-def _reference_ratio(tr) -> Callable[[float], tuple[float, float]]:
-    """BallScrewCrank.ratio_and_derivative as of 3aafb16 (from the mechanism's parameters);
-    other transmissions as the reference plant took them."""
-    if isinstance(tr, BallScrewCrank):
-        p = tr.params
-        r, s0, lead, delta = p.r, p.S0, p.Q, p.delta_theta
-        A = (s0 + r) ** 2 + r**2
-        B = 2.0 * r * (s0 + r)
-        c = 2.0 * math.pi / lead
-
-        def crank(q2: float) -> tuple[float, float]:
-            th = q2 + math.pi - delta
-            s, co = math.sin(th), math.cos(th)
-            L = math.sqrt(A - B * co)
-            hb = 0.5 * B
-            return c * hb * s / L, c * hb * (co / L - hb * s * s / (L * L * L))
-
-        return crank
-    fast = getattr(tr, "ratio_and_derivative", None)
-    if fast is not None:
-        return fast
-    return lambda q: (float(tr.ratio(q)), float(tr.ratio_derivative(q)))
-
-
 class ReferencePlant:
     """PlatformPlant's integration as of 3aafb16: RK4, substeps, event location by linear
     interpolation of F_g / y_a, the same PlantState."""
@@ -125,8 +48,8 @@ class ReferencePlant:
         self.leg, self.transmission, self.params, self.dt = leg, transmission, params, dt
         self._h = dt / params.substeps
         self._n_sub = params.substeps
-        self._terms = _reference_terms(leg)
-        self._ratio = _reference_ratio(transmission)
+        self._terms = leg.make_plant_terms()
+        self._ratio = _ratio_function(transmission)
         self._M = leg.total_mass
         self._Mg = leg.total_mass * params.g
         self._Jr = motor.rotor_inertia

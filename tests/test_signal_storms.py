@@ -1,8 +1,9 @@
-"""Bursts of SIGINT/SIGTERM (2, 3 and 10 in quick succession, at seeded random moments of a
-run) to every executable that runs nodes: each ends within a bound, leaves no process and no
-SCHED_FIFO thread behind, and the drive it ran ends disabled (logged, and the last drive
-status in the bag). A signal handler that can block (a threading.Event set from a handler
-deadlocks when a second signal lands inside that Event's lock) hangs one of these runs."""
+"""Bursts of SIGINT/SIGTERM (2, 3 and 10 back to back, at a seeded moment of a run: the
+driver's n-th motor state, the monitor's n-th /diagnostics, a jump phase) to every executable
+that runs nodes: each ends within a bound, leaves no process and no SCHED_FIFO thread behind,
+and the drive it ran ends disabled (logged, and the last drive status in the bag). A signal
+handler that can block (a threading.Event set from a handler deadlocks when a second signal
+lands inside that Event's lock) hangs one of these runs."""
 
 from __future__ import annotations
 
@@ -10,15 +11,17 @@ import os
 import random
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 from evrr_control.analysis.bag_reader import read_bag
 from evrr_msgs_py.drive import DriveRequest, DriveRequestKind, DriveState, DriveStatus
+from evrr_msgs_py.jump import JumpPhase
 
 from evrr_msgs_py import topics
-from tests.support.ros_processes import VENV_BIN, NodeProcess, ros_env, wait_until
+from tests.support.ros_processes import VENV_BIN, NodeProcess, TopicProbe, ros_env, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -33,19 +36,26 @@ BURSTS = (2, 3, 10)
 class Target:
     name: str
     ready_text: str  # in its output once it runs
-    phase_s: float  # the burst lands at a seeded random moment in [0, phase_s) after that
+    moment: str  # what the burst waits for: "states" (a seeded count of motor states),
+    # "diagnostics" (a seeded count of /diagnostics), "phase" (a seeded jump phase)
     exit_codes: tuple[int, ...]
     drive_logs: tuple[str, ...]  # log files (in logs/) or "" (own output) of a driver
 
 
 TARGETS = {
-    "driver_node": Target("driver_node", "loop running", 1.5, (0,), ("",)),
-    "jump_pipeline": Target("jump_pipeline", "loop running", 1.5, (0,), ("",)),
-    "monitor": Target("monitor", "monitoring", 1.0, (0,), ()),
-    "evrr_jump": Target("evrr_jump", "starting pipeline", 4.0,
+    "driver_node": Target("driver_node", "loop running", "states", (0,), ("",)),
+    "jump_pipeline": Target("jump_pipeline", "loop running", "states", (0,), ("",)),
+    "monitor": Target("monitor", "monitoring", "diagnostics", (0,), ()),
+    "evrr_jump": Target("evrr_jump", "starting pipeline", "phase",
                         (128 + signal.SIGINT, 128 + signal.SIGTERM), ("jump_pipeline.log",)),
-    "evrr_launch": Target("evrr_launch", "", 4.0, (0,), ("jump_pipeline.log",)),
+    "evrr_launch": Target("evrr_launch", "", "phase", (0,), ("jump_pipeline.log",)),
 }
+# The moments of a run a burst may hit: the driver's n-th motor state, the monitor's n-th
+# /diagnostics, the jump's phase (seeded choices, so each case hits the same moment each run).
+MAX_STATES = 1500
+MAX_DIAGNOSTICS = 2
+PHASES = (JumpPhase.IDLE, JumpPhase.POSITIONING, JumpPhase.READY, JumpPhase.BURST,
+          JumpPhase.FLIGHT, JumpPhase.LANDING)
 
 
 def _argv(target: str, run: Path) -> list[str]:
@@ -57,10 +67,27 @@ def _argv(target: str, run: Path) -> list[str]:
     if target == "monitor":
         return [str(VENV_BIN / "monitor"), "--ros-args", *shared, "--params-file",
                 str(CONFIG / "monitor.yaml"), "-p", f"monitor:bag_dir:={run / 'bag'}"]
-    if target == "evrr_jump":
-        return [str(VENV_BIN / "evrr_jump"), "--out-dir", str(run), "--no-plot"]
+    if target == "evrr_jump":  # on the test's domain, so its phases can be watched
+        return [str(VENV_BIN / "evrr_jump"), "--out-dir", str(run), "--no-plot", "--domain-id",
+                "env"]
     return [str(VENV_BIN / "evrr_launch"), "--log-dir", str(run / "logs"), "--bag-dir",
-            str(run / "bag")]
+            str(run / "bag"), "--set", "jump_controller:auto_start=true"]
+
+
+def _moment(spec: Target, rng: random.Random, session) -> tuple[str, Callable[[], bool]]:
+    """What to wait for before the burst, and its test."""
+    node = session.create_node("storm_watch")
+    if spec.moment == "states":
+        n = rng.randint(1, MAX_STATES)
+        probe = TopicProbe(node, topics.MOTOR_STATE, decode=False)
+        return f"motor state #{n}", lambda: len(probe.received) >= n
+    if spec.moment == "diagnostics":
+        n = rng.randint(0, MAX_DIAGNOSTICS)
+        probe = TopicProbe(node, topics.DIAGNOSTICS, decode=False)
+        return f"/diagnostics #{n}", lambda: len(probe.received) >= n
+    phase = rng.choice(PHASES)
+    probe = TopicProbe(node, topics.JUMP_PHASE)
+    return f"phase {phase.value}", lambda: any(t.phase is phase for t in probe.values())
 
 
 MARK_VAR = "EVRR_STORM_RUN"
@@ -125,16 +152,17 @@ def test_a_burst_of_signals_ends_the_run_cleanly(target: str, burst: int, seed: 
     proc = NodeProcess(_argv(target, run), domain_id=None,
                        env=ros_env(ros_domain, **{MARK_VAR: mark}),
                        log_path=tmp_path / f"{target}.log").start()
+    what, reached = _moment(spec, rng, ros_session)
+    sigs = [rng.choice((signal.SIGINT, signal.SIGTERM)) for _ in range(burst)]
     try:
         assert proc.wait_for_output(spec.ready_text, 60.0), proc.output()
         if target in ("driver_node", "jump_pipeline"):
             _enable_drive(ros_session)
-        time.sleep(rng.uniform(0.0, spec.phase_s))  # the moment of the run the burst hits
-        sigs = [rng.choice((signal.SIGINT, signal.SIGTERM)) for _ in range(burst)]
-        for sig in sigs:
+        assert wait_until(lambda: reached() or not proc.running, 120.0), (what, proc.output())
+        assert proc.running, f"{target} ended before {what}:\n{proc.output()[-3000:]}"
+        for sig in sigs:  # back to back: the second lands while the first is being handled
             if proc.running:
                 proc.proc.send_signal(sig)
-            time.sleep(rng.uniform(0.0, 0.005))
         t0 = time.monotonic()
         code = proc.wait(EXIT_BOUND_S)
         took = time.monotonic() - t0
@@ -164,4 +192,4 @@ def test_a_burst_of_signals_ends_the_run_cleanly(target: str, burst: int, seed: 
                     for _, m in read_bag(bag).get(topics.DRIVE_STATUS.name)]
         if any(s.state is DriveState.OPERATION_ENABLED for s in statuses):
             assert statuses[-1].state in DISABLED, [s.state for s in statuses]
-    print(f"\n[storm] {target}: {[s.name for s in sigs]}, exit {code} in {took:.2f} s")
+    print(f"\n[storm] {target} at {what}: {[s.name for s in sigs]}, exit {code} in {took:.2f} s")

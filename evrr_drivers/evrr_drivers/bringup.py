@@ -57,6 +57,10 @@ def config_dir() -> Path:
         return Path(sys.prefix) / "share" / PACKAGE / "config"
 
 
+CONFIG_DIR_HELP = ("directory of the params files platform_1dof.yaml, driver.yaml, "
+                   "jump_controller.yaml and monitor.yaml (default: $EVRR_CONFIG_DIR, else the "
+                   "checkout's config/, else the installed share/evrr_drivers/config)")
+
 PIPELINE_FORMS = ("composed", "processes")
 CLOCKS = ("realtime", "lockstep")
 

@@ -103,7 +103,8 @@ class ModesOfOperation(enum.IntEnum):
 
 # Enum members as module globals for the per-period code below: on CPython 3.11 `DriveState.X`
 # takes EnumType's slow attribute path (its __getattr__ hook, ~0.3 us a lookup, dozens per
-# 1 kHz cycle); a global is one cached load.
+# 1 kHz cycle); a global is one cached load.  The drive's other per-period code (drive,
+# sim.simulated_elmo, driver_node) imports them from here.
 _NOT_READY = DriveState.NOT_READY_TO_SWITCH_ON
 _DISABLED = DriveState.SWITCH_ON_DISABLED
 _READY = DriveState.READY_TO_SWITCH_ON
@@ -387,8 +388,7 @@ class PowerSequencer:
                 # A rising edge needs bit 7 low in the previous period.
                 return DISABLE_VOLTAGE if self._last_cw & CW_FAULT_RESET else FAULT_RESET
             return _HOLD.get(state, DISABLE_VOLTAGE)
-        if state in _FAULTED or state in (_NOT_READY,
-                                          _DISCONNECTED):
+        if state in _FAULTED or state in (_NOT_READY, _DISCONNECTED):
             return DISABLE_VOLTAGE
         if goal is _G_ENABLE:
             if state is _DISABLED:

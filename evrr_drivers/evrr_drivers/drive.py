@@ -12,10 +12,8 @@ from typing import Any
 from evrr_msgs_py.drive import DriveRequestKind, DriveState
 from evrr_msgs_py.sim import SimTruth
 
-from .cia402 import PowerSequencer
+from .cia402 import _ENABLED, PowerSequencer
 from .units import DriveConfigError, DriveError, ElmoUnits
-
-_ENABLED = DriveState.OPERATION_ENABLED  # a global: DriveState.X is slow on CPython 3.11
 
 BACKENDS = ("sim", "canopen")
 

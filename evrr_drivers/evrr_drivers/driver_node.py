@@ -47,7 +47,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from evrr_control.platform_params import MODEL_PARAM_SPECS, build_platform, model_help_section
-from evrr_control.recording.recorder import serialize_for_bag
+from evrr_control.recording.recorder import CdrTemplate, serialize_for_bag
 from evrr_msgs_py.drive import (
     ContractError,
     CurrentCommand,
@@ -76,8 +76,16 @@ from rclpy.parameter import Parameter
 from evrr_msgs_py import qos, topics
 
 from .canopen_backend.config import CANOPEN_PARAM_SPECS, LOCKSTEP_REPLY_KEY, MAX_CURRENT_KEY
-from .cdr_pack import PackedCdr
-from .command_slot import MAX_AGE_LIMIT, CommandSelector, CommandSlot, Outcome
+from .cia402 import _ENABLED, _FAULTED
+from .command_slot import (
+    _LATE_APPLIED,
+    _NON_FINITE,
+    _NONE,
+    _ON_TIME,
+    MAX_AGE_LIMIT,
+    CommandSelector,
+    CommandSlot,
+)
 from .drive import BACKENDS, Drive, DriveConfigError, DriveError, DriveFeedback, make_drive
 from .lockstep_clock import LockstepGate, LockstepLoop, LostParticipant
 from .loop_stats import CommandStats, LoopStats
@@ -92,12 +100,8 @@ NO_AFFINITY = [-1]  # ROS 2 parameters cannot carry a typed empty list
 # Statusword bits that may change every cycle (warning, target reached, internal limit):
 # a change of only these does not republish DriveStatus.
 _PER_CYCLE_STATUS_BITS = 0x0080 | 0x0400 | 0x0800
-_FAULT_STATES = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
-# Enum members the cycle compares with every period, as module globals: on CPython 3.11
-# `DriveState.X` / `Outcome.X` take EnumType's slow attribute path (~0.3 us a lookup).
-_ENABLED = DriveState.OPERATION_ENABLED
-_NONE, _ON_TIME, _LATE_APPLIED = Outcome.NONE, Outcome.ON_TIME, Outcome.LATE_APPLIED
-_NON_FINITE = Outcome.NON_FINITE
+# The enum members the cycle compares with every period (_ENABLED, _NONE, ...) are module
+# globals of cia402 / command_slot: `DriveState.X` is slow on CPython 3.11.
 CLAMP_WARN_PERIOD_NS = 1_000_000_000
 # No torque possible: what close() must leave the drive in.
 _DISABLED_STATES = (DriveState.NOT_READY_TO_SWITCH_ON, DriveState.SWITCH_ON_DISABLED,
@@ -347,24 +351,24 @@ def executor_choice(argv: Sequence[str]) -> str:
 
 
 # ------------------------------------------------------------------------------ message bytes
-# Every message of the cycle goes out as exact CDR bytes packed in one struct call (PackedCdr,
+# Every message of the cycle goes out as exact CDR bytes packed in one struct call (CdrTemplate,
 # a microsecond or two, where filling and publishing a message object costs ~14 us), with
 # zeroed padding: a serialized message object carries whatever the middleware's buffer held
 # before in its padding bytes, so two identical runs would not record identical bytes.
-def _state_cdr() -> PackedCdr:
-    return PackedCdr(lambda st, v: MotorState(st, *v).to_msg(), 3)
+def _state_cdr() -> CdrTemplate:
+    return CdrTemplate(lambda st, v: MotorState(st, *v).to_msg(), 3)
 
 
-def _command_cdr() -> PackedCdr:
-    return PackedCdr(lambda st, v: CurrentCommand(st, v[0]).to_msg(), 1)
+def _command_cdr() -> CdrTemplate:
+    return CdrTemplate(lambda st, v: CurrentCommand(st, v[0]).to_msg(), 1)
 
 
-def _truth_cdr() -> PackedCdr:
+def _truth_cdr() -> CdrTemplate:
     def build(stamp_ns: int, values) -> Any:
         msg = SimTruth(stamp_ns, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False).to_msg()
         msg.position = [float(v) for v in values]
         return msg
-    return PackedCdr(build, 7)
+    return CdrTemplate(build, 7)
 
 
 def raw_publish(publisher: Any) -> Publish:
@@ -377,6 +381,12 @@ def raw_publish(publisher: Any) -> Publish:
 def _truth_values(t: SimTruth) -> tuple[float, ...]:
     return (t.q2, t.q2_dot, t.com_height, t.com_velocity, t.hip_height, t.ground_force,
             1.0 if t.in_contact else 0.0)
+
+
+def _values_of_sim_truth(drive: Drive) -> tuple[int, tuple[float, ...]] | None:
+    """drive.sim_truth() as SimDrive.sim_truth_values() gives it: (stamp_ns, the values)."""
+    t = drive.sim_truth()
+    return None if t is None else (t.stamp_ns, _truth_values(t))
 
 
 # ------------------------------------------------------------------------------ the cycle
@@ -418,8 +428,10 @@ class DriverCycle:
         self._state_cdr = _state_cdr()
         self._truth_cdr = _truth_cdr()
         self._command_cdr = _command_cdr()
-        # The sim backend hands the truth over as the published tuple (no SimTruth per cycle).
-        self._sim_truth_values = getattr(drive, "sim_truth_values", None)
+        # The truth as (stamp, the published values): the sim backend's own sim_truth_values
+        # (no SimTruth per cycle), else from sim_truth().
+        self._sim_truth_values = getattr(drive, "sim_truth_values", None) \
+            or (lambda: _values_of_sim_truth(drive))
         # Stamps: the monotonic wake-up time shifted to the wall clock once (cheap, monotonic).
         self.epoch_offset_ns = (time.time_ns() - time.monotonic_ns()
                                 if epoch_offset_ns is None else epoch_offset_ns)
@@ -436,7 +448,7 @@ class DriverCycle:
         self.cycles = 0
         self.last_stamp_ns = 0
         self._pending_drive_stop = ""
-        self._lost_participant = ""  # set by lockstep_fault, acted on by the next step
+        self._requested_stop = ""  # set by request_safe_stop, acted on by the next step
         self._status_key: tuple | None = None
         self._last_clamp_warn_ns = -CLAMP_WARN_PERIOD_NS
         self._clamped_since_warn = 0
@@ -449,11 +461,15 @@ class DriverCycle:
             return None
         stamp_ns = (self.last_stamp_ns + self.config.period_ns if self.config.lockstep
                     else self.epoch_offset_ns + time.monotonic_ns())
+        return self._new_status(state, statusword, last.error_code if last is not None else 0,
+                                self.safe_stop_reason, stamp_ns)
+
+    def _new_status(self, state: DriveState, statusword: int, error_code: int, fault: str,
+                    stamp_ns: int) -> DriveStatus:
+        """The new last drive status (counted in status_changes)."""
         self.status = DriveStatus(
-            state=state, statusword=statusword,
-            error_code=last.error_code if last is not None else 0,
-            fault=self.safe_stop_reason, backend=self.drive.backend_name,
-            safe_stop=self.safe_stop_active, stamp_ns=stamp_ns)
+            state=state, statusword=statusword, error_code=error_code, fault=fault,
+            backend=self.drive.backend_name, safe_stop=self.safe_stop_active, stamp_ns=stamp_ns)
         self.status_changes += 1
         return self.status
 
@@ -496,14 +512,9 @@ class DriverCycle:
         self.selector.note_state(stamp_ns)
         self.last_stamp_ns = stamp_ns
         if self._publish_truth is not None:
-            if self._sim_truth_values is not None:
-                truth = self._sim_truth_values()
-                if truth is not None:
-                    self._publish_truth(self._truth_cdr(stamp_ns, truth[1]))
-            else:
-                truth = self.drive.sim_truth()
-                if truth is not None:
-                    self._publish_truth(self._truth_cdr(stamp_ns, _truth_values(truth)))
+            truth = self._sim_truth_values()
+            if truth is not None:
+                self._publish_truth(self._truth_cdr(stamp_ns, truth[1]))
         if self.cycle_hook is not None:
             self._step_hook(stamp_ns, fb)
 
@@ -511,8 +522,8 @@ class DriverCycle:
         sel = self.selector
         outcome = sel.take()
         stats = self.command_stats
-        if self._lost_participant:
-            reason, self._lost_participant = self._lost_participant, ""
+        if self._requested_stop:
+            reason, self._requested_stop = self._requested_stop, ""
             self._safe_stop(reason, stop_now=False)
         if self.safe_stop_active:
             if outcome is not _NONE:
@@ -540,15 +551,11 @@ class DriverCycle:
             return 0.0
         return sel.iq_in_force
 
-    def lockstep_fault(self, reason: str) -> None:
-        """A lockstep participant was lost (loop thread, before the next step): the same safe
-        stop as the watchdog's, zero current from that step on, quick stop the one after."""
-        self._lost_participant = reason
-
     def request_safe_stop(self, reason: str) -> None:
-        """From another thread (a single string store, taken by the next step): the
-        watchdog's safe stop, zero current from the next step on."""
-        self._lost_participant = reason
+        """The watchdog's safe stop, taken by the next step: zero current from that step on,
+        quick stop the one after. From the loop thread (a lost lockstep participant) or another
+        thread (a single string store)."""
+        self._requested_stop = reason
 
     def _note_clamp(self, now_ns: int) -> None:
         self._clamped_since_warn += 1
@@ -596,7 +603,7 @@ class DriverCycle:
     def _observe_drive(self, fb: DriveFeedback, stamp_ns: int) -> None:
         state = fb.state
         if state is not self.drive_state:
-            if state in _FAULT_STATES and not self.safe_stop_active:
+            if state in _FAULTED and not self.safe_stop_active:
                 self._safe_stop(
                     f"drive fault 0x{fb.error_code:04X}: {fb.fault_text or 'no text'}",
                     stop_now=True,
@@ -611,13 +618,8 @@ class DriverCycle:
             fault = self.safe_stop_reason or fb.fault_text
             if fb.fault_text and self.safe_stop_reason and fb.fault_text not in fault:
                 fault = f"{fault}; drive: {fb.fault_text}"
-            self.status = DriveStatus(
-                state=state, statusword=fb.statusword, error_code=fb.error_code, fault=fault,
-                backend=self.drive.backend_name, safe_stop=self.safe_stop_active,
-                stamp_ns=stamp_ns,
-            )
-            self.status_changes += 1
-            self._publish_status(serialize_for_bag(self.status.to_msg()))
+            status = self._new_status(state, fb.statusword, fb.error_code, fault, stamp_ns)
+            self._publish_status(serialize_for_bag(status.to_msg()))
 
     def _step_hook(self, stamp_ns: int, fb: DriveFeedback) -> None:
         hook = self.cycle_hook
@@ -897,7 +899,7 @@ class DriverNode(EvrrNode):
 
     def _on_lockstep_lost(self, lost: LostParticipant) -> None:
         """Loop thread: a participant stopped answering; the drive goes to a safe stop."""
-        self.cycle.lockstep_fault(lost.reason)
+        self.cycle.request_safe_stop(lost.reason)
 
     def _log_paused(self, missing: list[str]) -> None:
         self.get_logger().info(f"lockstep clock paused at t = 0: waiting for a permit on "
@@ -997,7 +999,7 @@ class DriverNode(EvrrNode):
         """The state close() left the drive in: logged, and published as the last drive
         status (acknowledged, bounded) so the recording ends with it."""
         state = getattr(drive, "state", None)
-        if not isinstance(state, DriveState) or getattr(self, "cycle", None) is None:
+        if not isinstance(state, DriveState) or self.cycle is None:
             return
         disabled = state in _DISABLED_STATES
         (self.get_logger().info if disabled else self.get_logger().error)(

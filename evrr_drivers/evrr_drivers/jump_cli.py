@@ -27,7 +27,7 @@ from evrr_msgs_py.ros_env import (
     DOMAIN_ID_VAR,
     RosEnvironmentError,
     apply_network_defaults,
-    validate_environment,
+    valid_domain_id,
 )
 from evrr_msgs_py.runtime import StopRequest
 from evrr_msgs_py.stamps import header_stamp_ns
@@ -45,6 +45,7 @@ from evrr_msgs_py import (
 
 from .bringup import (
     CLOCKS,
+    CONFIG_DIR_HELP,
     OVERRIDE_NODES,
     PIPELINE_FORMS,
     config_dir,
@@ -254,10 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out-dir", type=Path, default=None,
                         help="run directory (default runs/<UTC time>)")
     parser.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
-                        help="directory of the params files platform_1dof.yaml, driver.yaml, "
-                        "jump_controller.yaml and monitor.yaml (default: $EVRR_CONFIG_DIR, "
-                        "else the checkout's config/, else the installed "
-                        "share/evrr_drivers/config)")
+                        help=CONFIG_DIR_HELP)
     parser.add_argument("--timeout", type=float, default=60.0, metavar="S",
                         help="seconds the whole job may take, start-up to jump report; a "
                         "finite number > 0 (default: %(default)g)")
@@ -299,12 +297,6 @@ def main(argv: list[str] | None = None) -> int:
     if refusal:  # before anything is taken or written: an earlier run's files stay as they are
         print(f"error: {refusal}; {OUT_DIR_HINT}", file=sys.stderr)
         return 2
-    try:
-        apply_network_defaults()
-        lease = choose_domain(args.domain_id)
-    except (RosEnvironmentError, DomainLeaseError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     cfg = args.config_dir or config_dir()
     for name in ("platform_1dof.yaml", "driver.yaml", "jump_controller.yaml", "monitor.yaml"):
         if not (cfg / name).is_file():
@@ -315,6 +307,12 @@ def main(argv: list[str] | None = None) -> int:
                               clock=args.clock, operators=[OPERATOR_NAME] if lockstep else ())
     except ValueError as exc:
         parser.error(str(exc))
+    try:  # the domain is leased once the input has passed every check
+        apply_network_defaults()
+        lease = choose_domain(args.domain_id)
+    except (RosEnvironmentError, DomainLeaseError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     # From here on a signal is a request to stop in order (controller, driver, monitor),
     # never an exception half-way through starting or stopping the pipeline.
     interrupted = StopRequest().install()
@@ -371,11 +369,10 @@ def choose_domain(choice: str) -> DomainLease | None:
         lease = lease_domain(RUN_DOMAINS)
         os.environ[DOMAIN_ID_VAR] = str(lease.domain_id)
         return lease
-    if not choice.isdigit() or not 0 <= int(choice) <= DOMAIN_ID_MAX:
+    if not valid_domain_id(choice):
         raise RosEnvironmentError(f"--domain-id {choice!r}: auto, env or an integer "
                                   f"0..{DOMAIN_ID_MAX}")
     os.environ[DOMAIN_ID_VAR] = choice
-    validate_environment(os.environ)
     return None
 
 

@@ -29,6 +29,7 @@ from evrr_msgs_py.runtime import (
 
 from .bringup import (
     CLOCKS,
+    CONFIG_DIR_HELP,
     OVERRIDE_NODES,
     PIPELINE_FORMS,
     NodeSpec,
@@ -199,10 +200,7 @@ def main(argv: list[str] | None = None) -> int:
                         "on use_sim_time; the clock starts once the monitor (and a separate "
                         "controller) are up (default: %(default)s)")
     parser.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
-                        help="directory of the params files platform_1dof.yaml, driver.yaml, "
-                        "jump_controller.yaml and monitor.yaml (default: $EVRR_CONFIG_DIR, "
-                        "else the checkout's config/, else the installed "
-                        "share/evrr_drivers/config)")
+                        help=CONFIG_DIR_HELP)
     parser.add_argument("--bag-dir", type=Path, default=None, metavar="DIR",
                         help="where the monitor records its bag; must not exist or be empty "
                         "(default: the monitor's bag_dir, '' in config/monitor.yaml: "

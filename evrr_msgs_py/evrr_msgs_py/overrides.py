@@ -46,18 +46,10 @@ from typing import Any
 
 import yaml
 
-from .params import BUILTIN_PARAMETERS, ParameterConfigError, ParamSpec
+from .params import BUILTIN_SPECS, QOS_OVERRIDES_PREFIX, ParameterConfigError, ParamSpec
 from .params_file import load_params_file
 
 WILDCARD = "/**"
-QOS_OVERRIDES_PREFIX = "qos_overrides."  # read by rclpy when a publisher is created
-
-# rclpy declares these on every node (Node.__init__), before any table of ours.
-BUILTIN_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("use_sim_time", False, "the node's clock follows /clock"),
-    ParamSpec("start_type_description_service", True, "rclpy's type description service"),
-)
-assert {s.name for s in BUILTIN_SPECS} == BUILTIN_PARAMETERS
 
 # rcl's own options that take a value (the value is never an option of its own).
 _VALUED_OPTIONS = frozenset({"-p", "--param", "--params-file", "-r", "--remap", "-e",
@@ -240,59 +232,65 @@ def section_matches(key: str, fqn: str) -> bool:
         return False
 
 
-def _flat_names(params: Mapping[str, Any], prefix: str = "") -> Iterator[str]:
+def _flat_items(params: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
     for name, value in params.items():
         if isinstance(value, Mapping):  # rcl joins nested keys with '.'
-            yield from _flat_names(value, f"{prefix}{name}.")
+            yield from _flat_items(value, f"{prefix}{name}.")
         else:
-            yield f"{prefix}{name}"
-
-
-def _file_sections(path: Path) -> list[tuple[str, list[str]]]:
-    """(section key, parameter names) of a params file in document order; [] when it does
-    not read (the pre-flight check has refused it already)."""
-    try:
-        data = yaml.safe_load(path.read_text())
-        return [(str(key), list(_flat_names(section["ros__parameters"])))
-                for key, section in data.items()]
-    except (OSError, yaml.YAMLError, AttributeError, KeyError, TypeError):
-        return []
+            yield f"{prefix}{name}", value
 
 
 @dataclass(frozen=True)
 class Source:
-    """Where a parameter's value came from: a params-file section or a -p."""
+    """Where a parameter's value came from: a params-file section (with the file's value) or
+    a -p (its value is arg.value())."""
 
     position: int
     key: str
     path: Path | None = None
     arg: ParamArg | None = None
+    value: Any = None
 
     def describe(self) -> str:
         return self.arg.label if self.arg is not None else \
             f"the '{self.key}' section of {self.path}"
 
 
-def winning_source(argv: Sequence[str], fqn: str, name: str) -> Source | None:
-    """The source rclpy takes the node's `name` from (rcl's merge: sections keyed by their
-    first appearance, the later write within a section, the later matching section)."""
-    sections: dict[str, dict[str, Source]] = {}
+Sections = dict[str, dict[str, Source]]
+
+
+def _merged_sources(argv: Sequence[str]) -> Sections:
+    """rcl's merge of the params files and -p items of argv: section key (in the order each
+    first appears) -> parameter -> its source (the later write within a section). A params
+    file that does not read is a ParameterConfigError naming it (load_params_file; run_nodes'
+    preflight refuses it before any node exists)."""
+    sections: Sections = {}
     args = {a.position: a for a in param_args(argv)}
     for position, option, value in ros_options(argv):
         if option == "--params-file" and value is not None:
             path = Path(value)
-            for key, names in _file_sections(path):
+            for key, params in load_params_file(path).items():
                 section = sections.setdefault(key, {})
-                for n in names:
-                    section[n] = Source(position, key, path=path)
+                for n, v in _flat_items(params):
+                    section[n] = Source(position, key, path=path, value=v)
         elif position in args:
             arg = args[position]
             sections.setdefault(arg.key, {})[arg.name] = Source(position, arg.key, arg=arg)
+    return sections
+
+
+def _winner(sections: Sections, fqn: str, name: str) -> Source | None:
     found = None
     for key, section in sections.items():
         if name in section and section_matches(key, fqn):
-            found = section[name]
+            found = section[name]  # the later matching section wins
     return found
+
+
+def winning_source(argv: Sequence[str], fqn: str, name: str) -> Source | None:
+    """The source rclpy takes the node's `name` from (rcl's merge: sections keyed by their
+    first appearance, the later write within a section, the later matching section)."""
+    return _winner(_merged_sources(argv), fqn, name)
 
 
 # --------------------------------------------------------------------------- the checks
@@ -328,9 +326,10 @@ def check_param_args(argv: Sequence[str], fqn: str, name: str, specs: Sequence[P
     for arg in mine:
         check_override_text(specs, fqn, arg.name, arg.text, arg.label)
     last = {a.name: a for a in mine if not a.name.startswith(QOS_OVERRIDES_PREFIX)}
+    sections = _merged_sources(argv) if last else {}
     for param, arg in last.items():
         wanted = arg.value()
-        winner = winning_source(argv, fqn, param)
+        winner = _winner(sections, fqn, param)
         if _unset(wanted) or applied is None:  # nothing typed to compare: rcl's merge decides
             in_force = winner is None or winner.arg == arg
         else:
@@ -404,37 +403,19 @@ def check_node_overrides(node: Any, specs: Sequence[ParamSpec]) -> None:
 def pre_node_value(argv: Sequence[str], node_name: str, name: str, default: Any) -> Any:
     """A parameter's value as rcl/rclpy will resolve it from the command line, for the few
     settings needed before the node exists (the executor of driver_node, jump_pipeline and
-    the monitor).
-
-    Model of rclpy 7.1 (checked against it by tests/test_driver_node.py): params-file sections
-    and `-p` (into '/**', or into the node's section as `-p node:name:=value`) are merged per
-    section; the sections are applied in the order they first appeared, so a node-specific
-    section seen after '/**' beats a bare `-p`.
-    """
-    for i, arg in enumerate(argv[:-1]):
-        if arg in ("-r", "--remap") and argv[i + 1].startswith("__node:="):
-            node_name = argv[i + 1].split(":=", 1)[1]
-    ours = {"/**", node_name, "/" + node_name}
-    sections: dict[str, dict[str, Any]] = {}
-    ros_args = False
-    for i, arg in enumerate(argv):
-        if arg == "--ros-args":
-            ros_args = True
-        elif arg == "--params-file" and i + 1 < len(argv):
-            for key, params in load_params_file(Path(argv[i + 1])).items():
-                key = "/**" if key == "/**" else "/" + key.lstrip("/")
-                sections.setdefault(key, {}).update(params)
-        elif ros_args and arg in ("-p", "--param") and i + 1 < len(argv):
-            key, sep, text = argv[i + 1].partition(":=")
-            if sep:
-                # '-p name:=v' goes to '/**', '-p node:name:=v' to that node's section.
-                node, _, name_ = key.rpartition(":")
-                section = "/" + node.lstrip("/") if node else "/**"
-                if name_ == name:  # typed as rcl does; an unparsable value: exit 2, no traceback
-                    sections.setdefault(section, {})[name_] = rcl_value(
-                        text, f"node '{node_name}': {arg} {argv[i + 1]}")
-    value = default
-    for key, params in sections.items():
-        if key in ours or key.lstrip("/") in ours:
-            value = params.get(name, value)
-    return value
+    the monitor): the winning_source for the node (renamed by `-r __node:=`; the root
+    namespace), the file's value or the -p's as rcl types it; `default` when no source sets
+    it (tests/test_driver_node.py checks it against rclpy). Every -p of `name` must be a ROS
+    parameter value and every params file must read: ParameterConfigError (exit 2, no
+    traceback) otherwise."""
+    for _, option, value in ros_options(argv):
+        if option in ("-r", "--remap") and value is not None and value.startswith("__node:="):
+            node_name = value.split(":=", 1)[1]
+    for arg in param_args(argv):
+        if arg.name == name:
+            rcl_value(arg.text, f"node '{node_name}': {argv[arg.position]} "
+                                f"{argv[arg.position + 1]}")
+    winner = winning_source(argv, "/" + node_name, name)
+    if winner is None:
+        return default
+    return winner.value if winner.arg is None else winner.arg.value()

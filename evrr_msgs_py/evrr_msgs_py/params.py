@@ -26,9 +26,6 @@ from rclpy.exceptions import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-# Parameters rclpy or ROS tooling may set on any node; never reported as unknown.
-BUILTIN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
-
 ParamValue = bool | int | float | str | list
 
 
@@ -117,6 +114,16 @@ class ParamSpec:
             )
 
 
+# Parameters rclpy declares on every node (Node.__init__), before any table of ours; never
+# reported as unknown.
+BUILTIN_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("use_sim_time", False, "the node's clock follows /clock"),
+    ParamSpec("start_type_description_service", True, "rclpy's type description service"),
+)
+BUILTIN_PARAMETERS = frozenset(s.name for s in BUILTIN_SPECS)
+QOS_OVERRIDES_PREFIX = "qos_overrides."  # read by rclpy when a publisher is created
+
+
 def check_mapping(specs: Sequence[ParamSpec], values: Mapping[str, Any], where: str) -> None:
     """Validate a params-file section (node's ros__parameters) without ROS."""
     by_name = {s.name: s for s in specs}
@@ -143,7 +150,7 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Para
     overrides: dict[str, Parameter] = node._parameter_overrides  # rclpy has no public getter
     unknown = sorted(
         n for n in set(overrides) - {s.name for s in specs} - BUILTIN_PARAMETERS
-        if not n.startswith("qos_overrides.")
+        if not n.startswith(QOS_OVERRIDES_PREFIX)
     )
     if unknown:
         raise ParameterConfigError(

@@ -21,10 +21,15 @@ class RosEnvironmentError(ValueError):
     """A ROS environment variable holds a value ROS would reject or misuse."""
 
 
+def valid_domain_id(text: str) -> bool:
+    """An integer 0..DOMAIN_ID_MAX, in decimal digits."""
+    return text.isdecimal() and 0 <= int(text) <= DOMAIN_ID_MAX
+
+
 def validate_environment(env: Mapping[str, str]) -> None:
     """Raise RosEnvironmentError naming the variable and its allowed values."""
     domain = env.get(DOMAIN_ID_VAR, "").strip()
-    if domain and (not domain.isdigit() or not 0 <= int(domain) <= DOMAIN_ID_MAX):
+    if domain and not valid_domain_id(domain):
         raise RosEnvironmentError(
             f"{DOMAIN_ID_VAR}={domain!r} is invalid: allowed integers 0..{DOMAIN_ID_MAX}"
         )

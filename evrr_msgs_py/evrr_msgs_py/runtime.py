@@ -59,7 +59,6 @@ class StopRequest:
 
     def __init__(self) -> None:
         self.signum = 0
-        self.count = 0
 
     def install(self) -> StopRequest:
         """Take SIGINT/SIGTERM for good (not restored: a signal during the shutdown must not
@@ -69,7 +68,6 @@ class StopRequest:
         return self
 
     def _on_signal(self, signum: int, _frame) -> None:
-        self.count += 1
         if not self.signum:
             self.signum = signum
 

@@ -129,18 +129,11 @@ def platform_for(bag: Bag, overrides: Mapping[str, Any] | None = None,
 
 
 # --------------------------------------------------------------------------- recompute
-def _source_problems(bag: Bag) -> list[str]:
-    """Signs of two publishers on the driver's stream: stamps that do not advance in the
-    order recorded (one driver's never go back), or the monitor's own diagnostics having
-    counted more than one publisher while it recorded."""
+def _source_problems(bag: Bag, back: int) -> list[str]:
+    """Signs of two publishers on the driver's stream: `back` motor-state stamps that do not
+    advance in the order recorded (one driver's never go back; see _motor_states), or the
+    monitor's own diagnostics having counted more than one publisher while it recorded."""
     out = []
-    stamps = []
-    for _, msg in bag.get(topics.MOTOR_STATE.name):
-        try:
-            stamps.append(MotorState.from_msg(msg).stamp_ns)
-        except (ContractError, AttributeError, TypeError, ValueError):
-            continue
-    back = sum(1 for a, b in itertools.pairwise(stamps) if b <= a)
     if back:
         out.append(f"two sources on {topics.MOTOR_STATE.name}? {back} stamp(s) do not "
                    "advance in recording order (a second driver or a replay on the domain)")
@@ -156,15 +149,18 @@ def _source_problems(bag: Bag) -> list[str]:
     return out
 
 
-def _motor_states(bag: Bag) -> tuple[list[MotorState], int]:
+def _motor_states(bag: Bag) -> tuple[list[MotorState], int, int]:
+    """(the motor states sorted by stamp, how many do not fit the contract, how many stamps
+    do not advance in the order recorded)."""
     states, bad = [], 0
     for _, msg in bag.get(topics.MOTOR_STATE.name):
         try:
             states.append(MotorState.from_msg(msg))
         except (ContractError, AttributeError, TypeError, ValueError):
             bad += 1
+    back = sum(1 for a, b in itertools.pairwise(states) if b.stamp_ns <= a.stamp_ns)
     states.sort(key=lambda s: s.stamp_ns)
-    return states, bad
+    return states, bad, back
 
 
 def _transitions(bag: Bag) -> tuple[list[PhaseTransition], int]:
@@ -228,10 +224,10 @@ def analyse(bag: Bag, platform: Platform, model_source: str = "",
                              platform.plant_params.g, min_ratio)
     problems = list(bag.problems)
     missing = [t.name for t in REQUIRED_TOPICS if not bag.get(t.name)]
-    states, bad_states = _motor_states(bag)
+    states, bad_states, back = _motor_states(bag)
     if bad_states:
         problems.append(f"{bad_states} motor_state message(s) do not fit the contract")
-    problems += _source_problems(bag)
+    problems += _source_problems(bag, back)
     transitions, bad_tr = _transitions(bag)
     if bad_tr:
         problems.append(f"{bad_tr} jump_phase message(s) do not fit the contract")

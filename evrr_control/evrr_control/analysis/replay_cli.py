@@ -143,7 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     names -= set(args.exclude)
     commands = sorted(names & set(COMMAND_TOPICS))
     if commands and not args.commands:
-        if args.topics is not None and set(args.topics) & set(COMMAND_TOPICS):
+        if args.topics is not None:  # named in --topics (commands is a part of it)
             print(f"error: --topics {', '.join(commands)}: command topics move a drive; "
                   "add --commands to replay them (refused while a driver is live)",
                   file=sys.stderr)

@@ -105,13 +105,11 @@ class Simulator:
         self.calls = 0
 
     def run(self, designs: DesignBatch, q2_0: np.ndarray | float,
-            progress: Callable[[int], object] | None = None,
             dtype: type = np.float64) -> dict[str, np.ndarray]:
         s = self.study
         self.calls += len(designs)
         return simulate_jump_batch(designs, s.leg, s.motor, q2_0, dt=s.dt, t_max=s.t_max,
-                                   q2_takeoff=s.q2_takeoff, g=s.g, progress=progress,
-                                   dtype=dtype)
+                                   q2_takeoff=s.q2_takeoff, g=s.g, dtype=dtype)
 
     def height(self, design: BallScrewParams | FixedRatioParams, q2_0: float) -> float:
         res = self.run(DesignBatch.from_params([design]), q2_0)

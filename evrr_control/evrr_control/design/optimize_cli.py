@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         if steps:
             study = study.with_resolution(steps)
         refine = False if args.no_refine else None
-        check_work(study, study.refine if refine is None else refine)  # before any simulation
+        check_work(study, refine)  # before any simulation
     except ModelParameterError as err:
         print(f"optimize: error: {err}", file=sys.stderr)
         return 2

@@ -109,7 +109,7 @@ class PlatformPlant:
         self._k_hs = params.hard_stop_stiffness
         self._d_hs = params.hard_stop_damping
         self._e = params.ground_restitution
-        self._accel, self._stance_run, self._flight_run, self._kin = self._build_accel()
+        self._accel, self._run, self._kin = self._build_accel()
         self.reset(q2_0)
 
     @classmethod
@@ -122,12 +122,11 @@ class PlatformPlant:
 
     # -- dynamics ---------------------------------------------------------------------------
     def _build_accel(self) -> tuple[Callable[[float, float, float, float, bool],
-                                             tuple[float, float, float, float]],
-                                    Callable[..., tuple[float, float, float, float, int]],
-                                    Callable[..., tuple[float, float, float, float, int]],
+                                             tuple[float, float, float]],
+                                    Callable[..., tuple[float, float, float, float, float,
+                                                        float, int]],
                                     Callable[[float], tuple[float, float, float, float]]]:
-        """The right-hand side as closures over constants: (accel, stance_run, flight_run,
-        kin).
+        """The right-hand side as closures over constants: (accel, run, kin).
 
         Fused for the 1 kHz path: the leg's terms as polynomials in e = 1 + cos q2
         (Leg.plant_coefficients) and, for a ball screw on a crank (stroke_law) or a fixed
@@ -136,9 +135,10 @@ class PlatformPlant:
         Leg.make_plant_terms and ratio_and_derivative, with the terms accel dropped, cost
         about as much again).  Other transmissions are called (ratio_and_derivative, or
         ratio and ratio_derivative).
-        stance_run and flight_run integrate substeps with accel's stance / flight branch
-        inlined (they must stay the same statements: the fast paths and _advance then give the
-        same numbers); kin gives the reported kinematics (PlantState).
+        run integrates substeps of one phase with accel's stance / flight branch inlined (they
+        must stay the same statements: the fast path and _advance then give the same numbers;
+        one body for both phases measured within 3 % of a copy per phase); kin gives the reported
+        kinematics (PlantState).
         """
         co = self.leg.plant_coefficients()
         L12, H0, H1, P0, Ps, K1, K2 = co.L12, co.H0, co.H1, co.P0, co.Ps, co.K1, co.K2
@@ -168,8 +168,8 @@ class PlatformPlant:
         cos, sin, sqrt = math.cos, math.sin, math.sqrt
 
         def accel(q: float, qd: float, yad: float, tau_m: float,
-                  flight: bool) -> tuple[float, float, float, float]:
-            """(q2_dd, y_a_dd, ground force, joint torque from the motor) at one state."""
+                  flight: bool) -> tuple[float, float, float]:
+            """(q2_dd, y_a_dd, ground force) at one state."""
             cq = cos(q)
             sq = sin(q)
             e = 1.0 + cq
@@ -196,8 +196,7 @@ class PlatformPlant:
                 k, kp = ratio(q)
             m = N * iH2 + Jr * k * k
             dm = sq * iH2 * (L4 * N * iH - ((dN3 * e + dN2) * e + N1)) + Jr2 * k * kp
-            tau_j = k * tau_m * (eta if tau_m * qd >= 0.0 else inv_eta)
-            tau = tau_j
+            tau = k * tau_m * (eta if tau_m * qd >= 0.0 else inv_eta)
             if q < q_min:
                 t_hs = k_hs * (q_min - q) - d_hs * qd
                 if t_hs > 0.0:
@@ -213,109 +212,45 @@ class PlatformPlant:
             MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1  # M dJ/dq2
             if not flight:
                 qdd = fq / m
-                return qdd, 0.0, MJ * qdd + MJp * qd2 + Mg - f_fr, tau_j
+                return qdd, 0.0, MJ * qdd + MJp * qd2 + Mg - f_fr
             fy = f_fr - Mg - MJp * qd2
             inv_det = 1.0 / (M * m - MJ * MJ)
-            return (M * fq - MJ * fy) * inv_det, (m * fy - MJ * fq) * inv_det, 0.0, tau_j
+            return (M * fq - MJ * fy) * inv_det, (m * fy - MJ * fq) * inv_det, 0.0
 
         consts = (H0, H1, K1, K2, N0, N1, N2, N3, dN2, dN3, T0, Ts, nL12, L4, crank, fixed,
-                  k_fixed, rotated, A, B, C1, nC1, C2, cd, sd, Mg, Jr, Jr2, g, eta, inv_eta,
+                  k_fixed, rotated, A, B, C1, nC1, C2, cd, sd, M, Mg, Jr, Jr2, g, eta, inv_eta,
                   cv, cc, v_eps, q_min, q_max, k_hs, d_hs)
 
-        def stance_run(q: float, qd: float, a1: float, fg0: float, h: float, tau_m: float,
-                       n: int) -> tuple[float, float, float, float, int]:
-            """Up to n RK4 stance substeps from (q, qd) whose first stage (q2_dd a1, ground
-            force fg0) is known; returns (q, qd, a1, fg0, substeps left).  Stops before a
-            substep that starts or ends with the ground force <= 0 (take-off).
+        def run(flight: bool, q: float, qd: float, ya: float, yad: float, a1: float,
+                fg0: float, h: float, tau_m: float,
+                n: int) -> tuple[float, float, float, float, float, float, int]:
+            """Up to n RK4 substeps of one phase; returns (q, qd, ya, yad, a1, fg0, substeps
+            left).  Stance (flight False; ya = yad = 0, returned as given): from (q, qd) whose
+            first stage (q2_dd a1, ground force fg0) is known, the end of a substep evaluated
+            for the take-off test and returned as the next first stage; stops before a substep
+            that starts or ends with the ground force <= 0 (take-off).  Flight (a1, fg0 unused):
+            stops before a substep that ends below the ground (touchdown).  _advance redoes the
+            substep it stopped before and locates the event.
 
-            The right-hand side is accel's stance branch, statement for statement (the same
-            numbers), written once inside a loop over the stages and with every constant a
-            local: no call per evaluation (the three stages and the end of a substep, where
-            the ground force is needed for the take-off test, are one code path).
+            The right-hand side is accel's stance / flight branch, statement for statement (the
+            same numbers), written once inside a loop over the stages and with every constant
+            a local: no call per evaluation.
             """
             (H0, H1, K1, K2, N0, N1, N2, N3, dN2, dN3, T0, Ts, nL12, L4, crank, fixed,
-             k_fixed, rotated, A, B, C1, nC1, C2, cd, sd, Mg, Jr, Jr2, g, eta, inv_eta,
+             k_fixed, rotated, A, B, C1, nC1, C2, cd, sd, M, Mg, Jr, Jr2, g, eta, inv_eta,
              cv, cc, v_eps, q_min, q_max, k_hs, d_hs) = consts
             hh = 0.5 * h
             s = h / 6.0
-            a2 = a3 = qd2 = qd3 = fg1 = 0.0
-            while n and fg0 > 0.0:
-                qs, qds = q + hh * qd, qd + hh * a1  # stage 2
-                stage = 2
-                while True:
-                    cq = cos(qs)
-                    sq = sin(qs)
-                    e = 1.0 + cq
-                    ih = 1.0 / sqrt(H0 + H1 * e)
-                    iH = ih * ih
-                    hp = nL12 * sq * ih
-                    t = (T0 + Ts * e) * iH
-                    g1 = ih * (K1 - t)
-                    MJ = -sq * g1
-                    N = ((N3 * e + N2) * e + N1) * e + N0
-                    iH2 = iH * iH
-                    if crank:
-                        if rotated:
-                            cth, sth = cq * cd + sq * sd, sq * cd - cq * sd
-                        else:
-                            cth, sth = cq, sq
-                        iL2 = 1.0 / (A + B * cth)
-                        iL = sqrt(iL2)
-                        k = nC1 * sth * iL
-                        kp = -iL * (C1 * cth + C2 * sth * sth * iL2)
-                    elif fixed:
-                        k, kp = k_fixed, 0.0
-                    else:
-                        k, kp = ratio(qs)
-                    m = N * iH2 + Jr * k * k
-                    dm = sq * iH2 * (L4 * N * iH - ((dN3 * e + dN2) * e + N1)) + Jr2 * k * kp
-                    tau = k * tau_m * (eta if tau_m * qds >= 0.0 else inv_eta)
-                    if qs < q_min:
-                        t_hs = k_hs * (q_min - qs) - d_hs * qds
-                        if t_hs > 0.0:
-                            tau += t_hs
-                    elif qs > q_max:
-                        t_hs = -k_hs * (qs - q_max) - d_hs * qds
-                        if t_hs < 0.0:
-                            tau += t_hs
-                    vh = hp * qds
-                    f_fr = -(cv * vh + cc * vh / (abs(vh) + v_eps))
-                    qdsq = qds * qds
-                    a = (tau + f_fr * hp - g * MJ - 0.5 * dm * qdsq) / m
-                    if stage == 2:
-                        a2, qd2 = a, qds
-                        qs, qds = q + hh * qds, qd + hh * a
-                    elif stage == 3:
-                        a3, qd3 = a, qds
-                        qs, qds = q + h * qds, qd + h * a
-                    elif stage == 4:  # the substep's end, evaluated next
-                        qs = q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qds)
-                        qds = qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a)
-                    else:
-                        MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1
-                        fg1 = MJ * a + MJp * qdsq + Mg - f_fr
-                        break
-                    stage += 1
-                if fg1 <= 0.0:
-                    break  # take-off inside this substep: _advance redoes it and locates it
-                q, qd, a1, fg0 = qs, qds, a, fg1
-                n -= 1
-            return q, qd, a1, fg0, n
-
-        def flight_run(q: float, qd: float, ya: float, yad: float, h: float, tau_m: float,
-                       n: int) -> tuple[float, float, float, float, int]:
-            """Up to n RK4 flight substeps; returns (q, qd, ya, yad, substeps left).  Stops
-            before a substep that ends below the ground (touchdown).  accel's flight branch,
-            statement for statement, inlined once in a loop over the four stages."""
-            (H0, H1, K1, K2, N0, N1, N2, N3, dN2, dN3, T0, Ts, nL12, L4, crank, fixed,
-             k_fixed, rotated, A, B, C1, nC1, C2, cd, sd, Mg, Jr, Jr2, g, eta, inv_eta,
-             cv, cc, v_eps, q_min, q_max, k_hs, d_hs) = consts
-            hh = 0.5 * h
-            s = h / 6.0
-            a1 = b1 = a2 = b2 = a3 = b3 = qd2 = qd3 = yd2 = yd3 = 0.0
+            b = b1 = a2 = b2 = a3 = b3 = qd2 = qd3 = yds = yd2 = yd3 = fg1 = 0.0
             while n:
-                qs, qds, yds = q, qd, yad  # stage 1
-                stage = 1
+                if flight:
+                    qs, qds, yds = q, qd, yad  # stage 1
+                    stage = 1
+                elif fg0 > 0.0:
+                    qs, qds = q + hh * qd, qd + hh * a1  # stage 2 (stage 1 known)
+                    stage = 2
+                else:
+                    break
                 while True:
                     cq = cos(qs)
                     sq = sin(qs)
@@ -352,35 +287,56 @@ class PlatformPlant:
                         t_hs = -k_hs * (qs - q_max) - d_hs * qds
                         if t_hs < 0.0:
                             tau += t_hs
-                    vh = yds + hp * qds
+                    vh = yds + hp * qds if flight else hp * qds
                     f_fr = -(cv * vh + cc * vh / (abs(vh) + v_eps))
                     qdsq = qds * qds
                     fq = tau + f_fr * hp - g * MJ - 0.5 * dm * qdsq
-                    MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1
-                    fy = f_fr - Mg - MJp * qdsq
-                    inv_det = 1.0 / (M * m - MJ * MJ)
-                    a = (M * fq - MJ * fy) * inv_det
-                    b = (m * fy - MJ * fq) * inv_det
-                    if stage == 1:
-                        a1, b1 = a, b
-                        qs, qds, yds = q + hh * qd, qd + hh * a, yad + hh * b
-                    elif stage == 2:
-                        a2, b2, qd2, yd2 = a, b, qds, yds
-                        qs, qds, yds = q + hh * qds, qd + hh * a, yad + hh * b
-                    elif stage == 3:
-                        a3, b3, qd3, yd3 = a, b, qds, yds
-                        qs, qds, yds = q + h * qds, qd + h * a, yad + h * b
+                    if flight:
+                        MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1
+                        fy = f_fr - Mg - MJp * qdsq
+                        inv_det = 1.0 / (M * m - MJ * MJ)
+                        a = (M * fq - MJ * fy) * inv_det
+                        b = (m * fy - MJ * fq) * inv_det
+                        if stage == 1:
+                            a1, b1 = a, b
+                            qs, qds, yds = q + hh * qd, qd + hh * a, yad + hh * b
+                        elif stage == 2:
+                            a2, b2, qd2, yd2 = a, b, qds, yds
+                            qs, qds, yds = q + hh * qds, qd + hh * a, yad + hh * b
+                        elif stage == 3:
+                            a3, b3, qd3, yd3 = a, b, qds, yds
+                            qs, qds, yds = q + h * qds, qd + h * a, yad + h * b
+                        else:
+                            break
                     else:
-                        break
+                        a = fq / m
+                        if stage == 2:
+                            a2, qd2 = a, qds
+                            qs, qds = q + hh * qds, qd + hh * a
+                        elif stage == 3:
+                            a3, qd3 = a, qds
+                            qs, qds = q + h * qds, qd + h * a
+                        elif stage == 4:  # the substep's end, evaluated next
+                            qs = q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qds)
+                            qds = qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a)
+                        else:
+                            MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1
+                            fg1 = MJ * a + MJp * qdsq + Mg - f_fr
+                            break
                     stage += 1
-                ya1 = ya + s * (yad + 2.0 * yd2 + 2.0 * yd3 + yds)
-                if ya1 < 0.0:
-                    break  # touchdown inside this substep: _advance redoes it and locates it
-                q, qd, ya, yad = (q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qds),
-                                  qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a), ya1,
-                                  yad + s * (b1 + 2.0 * b2 + 2.0 * b3 + b))
+                if flight:
+                    ya1 = ya + s * (yad + 2.0 * yd2 + 2.0 * yd3 + yds)
+                    if ya1 < 0.0:
+                        break  # touchdown inside this substep
+                    q, qd, ya, yad = (q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qds),
+                                      qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a), ya1,
+                                      yad + s * (b1 + 2.0 * b2 + 2.0 * b3 + b))
+                else:
+                    if fg1 <= 0.0:
+                        break  # take-off inside this substep
+                    q, qd, a1, fg0 = qs, qds, a, fg1
                 n -= 1
-            return q, qd, ya, yad, n
+            return q, qd, ya, yad, a1, fg0, n
 
         def kin(q: float) -> tuple[float, float, float, float]:
             """(y_CoM above the foot, J, hip height above the foot, k) at q2."""
@@ -402,7 +358,7 @@ class PlatformPlant:
             return ((P0 + Ps * e + m3 * H) * ih * inv_m,
                     -sq * ih * (K1 - (T0 + Ts * e) * ih * ih) * inv_m, H * ih, k)
 
-        return accel, stance_run, flight_run, kin
+        return accel, run, kin
 
     def _rk4_stance(self, q: float, qd: float, h: float, tau_m: float,
                     a1: float) -> tuple[float, float]:
@@ -425,39 +381,35 @@ class PlatformPlant:
         acc = self._accel
         hh = 0.5 * h
         q2, qd2, yd2 = q + hh * qd, qd + hh * a1, yad + hh * b1  # no force depends on y_a
-        a2, b2, _, _ = acc(q2, qd2, yd2, tau_m, True)
+        a2, b2, _ = acc(q2, qd2, yd2, tau_m, True)
         q3, qd3, yd3 = q + hh * qd2, qd + hh * a2, yad + hh * b2
-        a3, b3, _, _ = acc(q3, qd3, yd3, tau_m, True)
+        a3, b3, _ = acc(q3, qd3, yd3, tau_m, True)
         q4, qd4, yd4 = q + h * qd3, qd + h * a3, yad + h * b3
-        a4, b4, _, _ = acc(q4, qd4, yd4, tau_m, True)
+        a4, b4, _ = acc(q4, qd4, yd4, tau_m, True)
         s = h / 6.0
         return (q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qd4),
                 qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4),
                 ya + s * (yad + 2.0 * yd2 + 2.0 * yd3 + yd4),
                 yad + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4))
 
-    def _stance_substeps(self, h: float, tau_m: float, n: int) -> int:
-        """Up to n stance substeps with the state in locals (stance_run): _advance's stance
+    def _substeps(self, h: float, tau_m: float, n: int) -> int:
+        """Up to n substeps of the current phase with the state in locals (run): _advance's
         branch, the same arithmetic, without its per-substep calls, tuples and attribute
-        traffic.  Stops before a substep in which the foot leaves the ground and returns how
-        many substeps are left: _advance takes that one from the same state (its first stage
-        is handed over in _k1) and locates the take-off."""
+        traffic.  Stops before a substep with a phase switch and returns how many substeps
+        are left: _advance takes that one from the same state (in stance its first stage is
+        handed over in _k1) and locates the take-off or touchdown."""
         q, qd = self._q, self._qd
-        if self._k1 is not None:
-            a1, fg0 = self._k1
-        else:
-            a1, _, fg0, _ = self._accel(q, qd, 0.0, tau_m, False)
-        q, qd, a1, fg0, n = self._stance_run(q, qd, a1, fg0, h, tau_m, n)
-        self._q, self._qd = q, qd
-        self._k1 = (a1, fg0)
-        return n
-
-    def _flight_substeps(self, h: float, tau_m: float, n: int) -> int:
-        """Up to n flight substeps in locals (flight_run), as _advance's flight branch; stops
-        before the substep that ends below the ground and returns how many are left
-        (_advance redoes that one and locates the touchdown)."""
-        self._q, self._qd, self._ya, self._yad, n = self._flight_run(
-            self._q, self._qd, self._ya, self._yad, h, tau_m, n)
+        stance = self._contact
+        a1 = fg0 = 0.0
+        if stance:
+            if self._k1 is not None:
+                a1, fg0 = self._k1
+            else:
+                a1, _, fg0 = self._accel(q, qd, 0.0, tau_m, False)
+        self._q, self._qd, self._ya, self._yad, a1, fg0, n = self._run(
+            not stance, q, qd, self._ya, self._yad, a1, fg0, h, tau_m, n)
+        if stance:
+            self._k1 = (a1, fg0)
         return n
 
     def _touchdown(self, q: float, qd: float, yad: float) -> None:
@@ -486,14 +438,14 @@ class PlatformPlant:
             if self._k1 is not None:
                 a1, fg0 = self._k1
             else:
-                a1, _, fg0, _ = self._accel(q, qd, 0.0, tau_m, False)
+                a1, _, fg0 = self._accel(q, qd, 0.0, tau_m, False)
             self._k1 = None
             if fg0 <= 0.0 and depth < _MAX_SWITCHES:  # the ground cannot pull: leave it now
                 self._contact = False
                 self._advance(h, tau_m, depth + 1)
                 return
             q1, qd1 = self._rk4_stance(q, qd, h, tau_m, a1)
-            a_end, _, fg1, _ = self._accel(q1, qd1, 0.0, tau_m, False)
+            a_end, _, fg1 = self._accel(q1, qd1, 0.0, tau_m, False)
             if fg1 > 0.0 or fg0 <= 0.0:
                 self._q, self._qd = q1, qd1
                 self._k1 = (a_end, fg1)
@@ -507,7 +459,7 @@ class PlatformPlant:
             if rest > 0.0:
                 self._advance(rest, tau_m, depth + 1)
             return
-        a1, b1, _, _ = self._accel(q, qd, yad, tau_m, True)
+        a1, b1, _ = self._accel(q, qd, yad, tau_m, True)
         q1, qd1, ya1, yad1 = self._rk4_flight(q, qd, ya, yad, h, tau_m, a1, b1)
         if ya1 >= 0.0 or depth >= _MAX_SWITCHES:
             self._q, self._qd, self._ya, self._yad = q1, qd1, ya1, yad1
@@ -557,7 +509,7 @@ class PlatformPlant:
         n = self._n_sub
         while n:
             # Substeps without a phase switch in locals; the one with a switch by _advance.
-            n = (self._stance_substeps if self._contact else self._flight_substeps)(h, tau_m, n)
+            n = self._substeps(h, tau_m, n)
             if n:
                 self._advance(h, tau_m)
                 n -= 1
@@ -572,7 +524,7 @@ class PlatformPlant:
     def _make_state(self, tau_m: float) -> PlantState:
         q, qd, ya, yad, contact = self._q, self._qd, self._ya, self._yad, self._contact
         ycom, J, h, k = self._kin(q)
-        tau_j = k * tau_m * (self._eta if tau_m * qd >= 0.0 else self._inv_eta)  # as accel
+        tau_j = k * tau_m * (self._eta if tau_m * qd >= 0.0 else self._inv_eta)  # as accel's
         if contact:
             # After a stance substep the cache holds accel's ground force at this very state
             # (same inputs, same number): no evaluation of its own.

@@ -49,7 +49,7 @@ from evrr_msgs_py.runtime import (
     EvrrNode,
     run_node,
 )
-from evrr_msgs_py.stamps import time_from_ns
+from evrr_msgs_py.stamps import header_stamp_ns, time_from_ns
 from rclpy.clock import Clock, ClockType
 from rclpy.serialization import deserialize_message
 
@@ -142,6 +142,7 @@ class MonitorNode(EvrrNode):
         self._report_due_ns: int | None = None  # terminal transition waiting for its samples
         self._last_state_ns = -1
         self._writers_seen: set[str] = set()
+        self._last_truth_ns = -1  # newest recorded ground truth (lockstep, recording)
         self._last_command_ns = -1
         self._drive_safe_stopped = False
         self.last_report: JumpReport | None = None
@@ -219,8 +220,10 @@ class MonitorNode(EvrrNode):
         return BagRecorder(self, writer, others, depth_floor=int(values["subscription_depth"]),
                            message_info=values["executor"] != "events" and not self.lockstep,
                            now_ns=self._now_ns, lockstep=self.lockstep,
-                           stamp_watch=(topics.SIM_TRUTH.name,) if self.lockstep else (),
-                           taps={topics.DRIVE_STATUS.name: self._on_drive_status}
+                           taps={topics.SIM_TRUTH.name: self._on_truth,
+                                 topics.DRIVE_STATUS.name: _RawInput(
+                                     self, topics.DRIVE_STATUS, self._on_drive_status,
+                                     record=False)}
                            if self.lockstep else None)
 
     # -- lockstep -----------------------------------------------------------------------------
@@ -242,9 +245,8 @@ class MonitorNode(EvrrNode):
         rec = self.recorder
         if rec is None or not self.lockstep:
             return newest
-        truth = rec.newest_stamp_ns(topics.SIM_TRUTH.name)
-        if truth >= 0 or self._published(topics.SIM_TRUTH.name):
-            newest = min(newest, truth)
+        if self._last_truth_ns >= 0 or self._published(topics.SIM_TRUTH.name):
+            newest = min(newest, self._last_truth_ns)
         # On the lockstep clock every state is answered by a command (the driver waits for
         # it), so the command stream is recorded no further than this either, until a safe
         # stop: then the command source may be gone (the driver goes on without it).
@@ -253,13 +255,15 @@ class MonitorNode(EvrrNode):
             newest = min(newest, self._last_command_ns)
         return newest
 
-    def _on_drive_status(self, data: bytes) -> None:
+    def _on_truth(self, data: bytes) -> None:
+        """Recorder tap (lockstep): how far the ground truth is recorded."""
+        self._last_truth_ns = max(self._last_truth_ns, header_stamp_ns(data))
+
+    def _on_drive_status(self, msg) -> None:
         try:
-            status = DriveStatus.from_msg(deserialize_message(data, topics.DRIVE_STATUS.msg_type))
-        except Exception as exc:  # not the contract: the permit keeps waiting for commands
+            self._drive_safe_stopped = DriveStatus.from_msg(msg).safe_stop
+        except ContractError as exc:  # not the contract: the permit keeps waiting for commands
             self._warn(f"drive status not understood: {exc}")
-            return
-        self._drive_safe_stopped = status.safe_stop
 
     def _published(self, topic: str) -> bool:
         """A writer of topic is in the graph (a simulated drive's truth, the command
@@ -420,16 +424,18 @@ class MonitorNode(EvrrNode):
 
 
 class _RawInput:
-    """Raw callback of an input topic: record the bytes, decode, hand the message on."""
+    """Raw callback of an input topic: record the bytes, decode, hand the message on.
+    record=False: decode only (a recorder tap: the recorder has written the bytes)."""
 
-    def __init__(self, node: MonitorNode, spec, handler) -> None:
+    def __init__(self, node: MonitorNode, spec, handler, record: bool = True) -> None:
         self.node = node
         self.spec = spec
         self.handler = handler
         self.msg_type = spec.msg_type
+        self.record = record
 
     def __call__(self, data: bytes) -> None:
-        rec = self.node.recorder
+        rec = self.node.recorder if self.record else None
         if rec is not None:
             rec.record(self.spec, data)
         try:

@@ -10,7 +10,6 @@ from .mcap_bag import (
     McapScan,
     message_definition,
     qos_to_dict,
-    recover_bag,
     repair_bag,
     scan_mcap,
 )
@@ -25,7 +24,6 @@ __all__ = [
     "McapScan",
     "message_definition",
     "qos_to_dict",
-    "recover_bag",
     "repair_bag",
     "scan_mcap",
 ]

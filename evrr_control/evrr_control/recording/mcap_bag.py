@@ -54,6 +54,7 @@ SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 METADATA_FILE = "metadata.yaml"
 ROSBAG2_METADATA_RECORD = "rosbag2"
+CUSTOM_DATA_RECORD = "evrr"  # the MCAP metadata record our writer puts the custom_data in
 LIBRARY = "evrr_control.recording (python mcap)"
 DEFAULT_CHUNK_SIZE = 64 * 1024
 DEFAULT_FLUSH_PERIOD_S = 0.25
@@ -257,6 +258,13 @@ def write_metadata_yaml(summary: BagSummary) -> Path:
     return path
 
 
+def _add_rosbag2_record(writer: Writer, summary: BagSummary) -> None:
+    """The 'rosbag2' metadata record (the bag information as YAML), as rosbag2 ends a file."""
+    writer.add_metadata(ROSBAG2_METADATA_RECORD, {
+        "serialized_metadata": yaml.safe_dump(bag_information(summary),
+                                              default_flow_style=False, sort_keys=False)})
+
+
 # --------------------------------------------------------------------------- the writer
 class _UnbufferedFile:
     """Write-through file for the mcap writer: every write reaches the kernel immediately,
@@ -359,7 +367,7 @@ class McapBagWriter:
         self._writer.start(profile=PROFILE, library=LIBRARY)
         if self.custom_data:
             # In the file itself too, so a crashed bag (no metadata.yaml) still carries it.
-            self._writer.add_metadata("evrr", dict(self.custom_data))
+            self._writer.add_metadata(CUSTOM_DATA_RECORD, dict(self.custom_data))
         self._thread = threading.Thread(target=self._run, name="bag-writer", daemon=True)
         self._thread.start()
         return self
@@ -504,10 +512,7 @@ class McapBagWriter:
             message_count=self._messages, start_ns=self._start_ns, end_ns=self._end_ns,
             dropped=self.dropped, chunks=self._chunks_flushed, custom_data=self.custom_data,
         )
-        info = bag_information(summary)
-        self._writer.add_metadata(ROSBAG2_METADATA_RECORD, {
-            "serialized_metadata": yaml.safe_dump(info, default_flow_style=False,
-                                                  sort_keys=False)})
+        _add_rosbag2_record(self._writer, summary)
         self._writer.finish()
         with contextlib.suppress(OSError):
             self._file.fsync()
@@ -633,7 +638,6 @@ def find_mcap_files(bag_dir: Path) -> list[Path]:
 
 
 # --------------------------------------------------------------------------- repair
-CUSTOM_DATA_RECORD = "evrr"  # the MCAP metadata record our writer puts the custom_data in
 REPAIR_EXPECTS = "a bag directory holding one .mcap file, or the .mcap file inside one"
 
 
@@ -817,9 +821,7 @@ def repair_bag(path: str | Path) -> BagRepair:
                 writer.add_message(channel_ids[m.channel_id], log_time=m.log_time,
                                    data=m.data, publish_time=m.publish_time,
                                    sequence=m.sequence)
-        writer.add_metadata(ROSBAG2_METADATA_RECORD, {
-            "serialized_metadata": yaml.safe_dump(bag_information(summary),
-                                                  default_flow_style=False, sort_keys=False)})
+        _add_rosbag2_record(writer, summary)
         writer.finish()
         out.fsync()
     except BaseException:
@@ -833,8 +835,3 @@ def repair_bag(path: str | Path) -> BagRepair:
     os.replace(tmp, src)
     write_metadata_yaml(summary)
     return BagRepair(summary, "rewritten", scan.problem, backups)
-
-
-def recover_bag(bag_dir: str | Path) -> BagSummary:
-    """repair_bag(...).summary: the bag's summary after any repair it needed."""
-    return repair_bag(bag_dir).summary

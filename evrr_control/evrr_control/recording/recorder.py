@@ -16,7 +16,6 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
 from evrr_msgs_py.drain import drain
-from evrr_msgs_py.stamps import header_stamp_ns
 from evrr_msgs_py.topics import ALL_TOPICS, TopicSpec, stream_qos
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -35,42 +34,69 @@ def serialize_for_bag(msg) -> bytes:
 
 class CdrTemplate:
     """Exact CDR bytes of a fixed-layout message (fixed strings and array lengths) whose stamp
-    and float64 fields change from sample to sample, made by patching those fields into bytes
-    serialized once: ~1 us, against ~18 us for serialize_message and ~14 us for publishing a
-    message object (publishing the bytes raw takes ~4 us). For the monitor's 1 kHz outputs.
+    and float64 fields change from sample to sample: the message is serialized once with
+    sentinel values, the field offsets found in it, and the layout compiled into one struct
+    whose fixed bytes are 's' fields, so a sample is a few list stores and one pack (~1-2 us,
+    against ~18 us for serialize_message and ~14 us for publishing a message object). For the
+    1 kHz streams of the driver, the controller and the monitor.
 
-    build(stamp_ns, values) must return the rclpy message; the field offsets are found by
-    serializing sentinel values and checked against a second, independent serialization.
+    build(stamp_ns, values) must return the rclpy message; the layout is checked against a
+    second, independent serialization. Not thread-safe (the argument list is reused): one
+    instance per thread.
     """
 
     _SEC, _NSEC = 1_234_567_890, 987_654_321
 
     def __init__(self, build, n_values: int, stamped: bool = True) -> None:
-        self._build = build
         sentinels = [1234.5678125 + 1001.0 * i for i in range(n_values)]
         stamp = self._SEC * 1_000_000_000 + self._NSEC if stamped else 0
         data = serialize_for_bag(build(stamp, sentinels))
         if data[1] != 1:
             raise ValueError("CdrTemplate needs little-endian CDR")
-        self._template = data
-        self._stamp_offsets = ((_unique_offset(data, struct.pack("<i", self._SEC)),
-                                _unique_offset(data, struct.pack("<I", self._NSEC)))
-                               if stamped else None)
-        self._offsets = [_unique_offset(data, struct.pack("<d", v)) for v in sentinels]
+        # (offset, struct code, argument slot): slot i for value i, -2/-1 for sec/nanosec.
+        fields = [(_unique_offset(data, struct.pack("<d", v)), "d", i)
+                  for i, v in enumerate(sentinels)]
+        if stamped:
+            fields += [(_unique_offset(data, struct.pack("<i", self._SEC)), "i", -2),
+                       (_unique_offset(data, struct.pack("<I", self._NSEC)), "I", -1)]
+        fields.sort()
+        fmt, args, pos = ["<"], [], 0
+        value_slots = [0] * n_values
+        self._sec_slot = self._nsec_slot = -1
+        for off, code, name in fields:
+            if off < pos:
+                raise ValueError("CdrTemplate: overlapping fields")
+            if off > pos:  # fixed bytes up to the field
+                fmt.append(f"{off - pos}s")
+                args.append(data[pos:off])
+            if name == -2:
+                self._sec_slot = len(args)
+            elif name == -1:
+                self._nsec_slot = len(args)
+            else:
+                value_slots[name] = len(args)
+            fmt.append(code)
+            args.append(0)
+            pos = off + struct.calcsize("<" + code)
+        if pos < len(data):
+            fmt.append(f"{len(data) - pos}s")
+            args.append(data[pos:])
+        self._pack = struct.Struct("".join(fmt)).pack
+        self._args = args
+        self._value_slots = tuple(value_slots)
+        self._stamped = stamped
         probe_stamp = 1_700_000_123_456_789_012 if stamped else 0
         probe = [-0.1 * (i + 1) for i in range(n_values)]
         if self(probe_stamp, probe) != serialize_for_bag(build(probe_stamp, probe)):
             raise ValueError("message layout is not fixed: CdrTemplate cannot be used")
 
     def __call__(self, stamp_ns: int, values) -> bytes:
-        buf = bytearray(self._template)
-        if self._stamp_offsets is not None:
-            sec, nsec = divmod(stamp_ns, 1_000_000_000)
-            struct.pack_into("<i", buf, self._stamp_offsets[0], sec)
-            struct.pack_into("<I", buf, self._stamp_offsets[1], nsec)
-        for off, v in zip(self._offsets, values, strict=True):
-            struct.pack_into("<d", buf, off, v)
-        return bytes(buf)
+        args = self._args
+        if self._stamped:
+            args[self._sec_slot], args[self._nsec_slot] = divmod(stamp_ns, 1_000_000_000)
+        for slot, v in zip(self._value_slots, values, strict=True):
+            args[slot] = v
+        return self._pack(*args)
 
 
 def _unique_offset(data: bytes, needle: bytes) -> int:
@@ -102,9 +128,11 @@ class TopicTally:
 class _RawTopic:
     """The raw callback of one topic; rclpy picks the call form from the signature."""
 
-    def __init__(self, recorder: BagRecorder, spec: TopicSpec) -> None:
+    def __init__(self, recorder: BagRecorder, spec: TopicSpec,
+                 tap: Callable[[bytes], None] | None = None) -> None:
         self.recorder = recorder
         self.spec = spec
+        self.tap = tap
         self.tally = TopicTally()
         self.announced = False
 
@@ -127,29 +155,27 @@ class BagRecorder:
     timestamps (needs an executor that supports it: single or multi); otherwise the log time
     is now_ns() at the callback (the system time; simulation time for a lockstep run) and
     publish time equals it. lockstep: the 1 kHz streams subscribed transient-local
-    (topics.stream_qos), as their lockstep writers offer them. stamp_watch: header-stamped
-    topics whose newest recorded header.stamp is kept (newest_stamp_ns), for a recorder that
-    must know how far each stream has been recorded. taps: per topic, a callable given each
-    recorded message's bytes after it is written (the recorder's node reading along).
+    (topics.stream_qos), as their lockstep writers offer them. taps: per topic, a callable
+    given each recorded message's bytes after it is written (the recorder's node reading
+    along, e.g. how far a stream has been recorded).
     """
 
     def __init__(self, node: Node, writer: McapBagWriter,
                  topics: Iterable[TopicSpec] = ALL_TOPICS,
                  depth_floor: int = DEFAULT_DEPTH_FLOOR, message_info: bool = False,
                  now_ns: Callable[[], int] = time.time_ns, lockstep: bool = False,
-                 stamp_watch: Iterable[str] = (),
                  taps: Mapping[str, Callable[[bytes], None]] | None = None) -> None:
         self.node = node
-        self._taps = dict(taps or {})
-        self._newest_stamp: dict[str, int] = {name: -1 for name in stamp_watch}
         self.writer = writer
         self._now_ns = now_ns
         if not writer.is_open:
             writer.open()
         self._topics: dict[str, _RawTopic] = {}
         self._subscriptions = []
+        taps = taps or {}
         for spec in topics:
-            handler = (_RawTopicWithInfo if message_info else _RawTopic)(self, spec)
+            handler = (_RawTopicWithInfo if message_info else _RawTopic)(
+                self, spec, taps.get(spec.name))
             self._topics[spec.name] = handler
             self._subscriptions.append(node.create_subscription(
                 spec.msg_type, spec.name, handler,
@@ -166,10 +192,6 @@ class BagRecorder:
     @property
     def received(self) -> int:
         return sum(h.tally.received for h in self._topics.values())
-
-    def newest_stamp_ns(self, topic: str) -> int:
-        """The newest header.stamp recorded on a stamp_watch topic; -1 before the first."""
-        return self._newest_stamp[topic]
 
     def _offered_qos(self, spec: TopicSpec) -> list:
         try:
@@ -198,12 +220,8 @@ class BagRecorder:
         tally.last_ns = log_ns
         if self.writer.write(spec.name, data, log_ns, sent or log_ns):
             tally.queued += 1
-        newest = self._newest_stamp.get(spec.name)
-        if newest is not None:
-            self._newest_stamp[spec.name] = max(newest, header_stamp_ns(data))
-        tap = self._taps.get(spec.name)
-        if tap is not None:
-            tap(data)
+        if handler.tap is not None:
+            handler.tap(data)
 
     def record(self, spec: TopicSpec, data: bytes, log_time_ns: int | None = None) -> bool:
         """Write a message that did not come through the recorder's own subscriptions (the

@@ -14,15 +14,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from typing import Any
 
 import yaml
 from evrr_msgs_py.drive import DriveRequestKind
+from evrr_msgs_py.runtime import StopRequest
 
 from ..units import DriveConfigError, DriveError
 from .config import ALLOWED_INTERFACES
@@ -89,7 +88,7 @@ def _build_slave(args: argparse.Namespace, settings: dict[str, Any]):
     return sim, bus, slave
 
 
-def _run_demo(args: argparse.Namespace, settings: dict[str, Any], stop: threading.Event) -> int:
+def _run_demo(args: argparse.Namespace, settings: dict[str, Any], stop: StopRequest) -> int:
     from .backend import CanopenDrive
 
     config: dict[str, Any] = {"canopen.interface": args.interface,
@@ -128,11 +127,6 @@ def _run_demo(args: argparse.Namespace, settings: dict[str, Any], stop: threadin
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    stop = threading.Event()
-
-    def _on_signal(signum: int, _frame: object) -> None:
-        stop.set()
-
     try:
         _check_args(args)
         settings = _parse_settings(args.set)
@@ -140,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DriveConfigError as exc:
         print(f"elmo_emulator: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopRequest().install()  # a flag, not an Event: a second signal cannot block
     sys.setswitchinterval(1e-4)  # the slave's notifier thread must not wait 5 ms for the GIL
     try:
         slave.start()
@@ -152,8 +146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.demo:
             return _run_demo(args, settings, stop)
         end = time.monotonic() + args.duration if args.duration > 0 else math.inf
-        while not stop.wait(0.2) and time.monotonic() < end:
-            pass
+        while not stop.is_set() and time.monotonic() < end:
+            time.sleep(0.05)
         return EXIT_OK
     except DriveConfigError as exc:
         print(f"elmo_emulator: {exc}", file=sys.stderr)
@@ -167,9 +161,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         c = slave.counters
         print(f"elmo_emulator: stopped after {c.syncs} SYNCs, {c.rpdos} RPDOs, "
               f"{c.tpdos_sent} TPDOs", flush=True)
-        for s, handler in previous.items():
-            signal.signal(s, handler)
         sim.close()
+        stop.ignore_further()
 
 
 if __name__ == "__main__":

@@ -18,7 +18,13 @@ from typing import Any
 
 from evrr_msgs_py.drive import DriveState
 
-from ..cia402 import Cia402StateMachine, ModesOfOperation
+from ..cia402 import (
+    _ENABLED,
+    _FAULT_REACTION,
+    _QUICK_STOP_ACTIVE,
+    Cia402StateMachine,
+    ModesOfOperation,
+)
 from ..units import INT16_MAX, INT16_MIN, DriveConfigError, ElmoUnits, counts_delta
 
 # CiA 402 / CiA 301 error codes (0x603F, 0x1003)
@@ -31,11 +37,8 @@ VELOCITY_SOURCES = ("encoder", "plant")
 RPM = 2.0 * math.pi / 60.0
 
 _POWERED = (DriveState.SWITCHED_ON, DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
-# Enum members as module globals for step(): on CPython 3.11 `DriveState.X` takes EnumType's
-# slow attribute path (~0.3 us a lookup).
-_ENABLED = DriveState.OPERATION_ENABLED
-_QUICK_STOP_ACTIVE = DriveState.QUICK_STOP_ACTIVE
-_FAULT_REACTION = DriveState.FAULT_REACTION_ACTIVE
+# A module global for step(), as cia402's DriveState members (_ENABLED, ...): on CPython 3.11
+# `ModesOfOperation.X` takes EnumType's slow attribute path (~0.3 us a lookup).
 _CST = ModesOfOperation.CYCLIC_SYNC_TORQUE
 
 

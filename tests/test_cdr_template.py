@@ -1,6 +1,6 @@
-"""PackedCdr (evrr_drivers.cdr_pack): the same bytes as CdrTemplate and as a fresh
-serialization, for the three messages the driver cycle publishes; a layout that depends on
-the values is refused."""
+"""CdrTemplate (evrr_control.recording.recorder): the same bytes as a fresh serialization,
+for the three messages the driver cycle publishes; a layout that depends on the values is
+refused."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import random
 
 import pytest
 from evrr_control.recording.recorder import CdrTemplate, serialize_for_bag
-from evrr_drivers.cdr_pack import PackedCdr
 from evrr_drivers.driver_node import _command_cdr, _state_cdr, _truth_cdr
 from evrr_msgs_py.drive import CurrentCommand, MotorState
 from evrr_msgs_py.sim import SimTruth
@@ -29,26 +28,26 @@ BUILDS = {
 
 
 @pytest.mark.parametrize("name", sorted(BUILDS))
-def test_same_bytes_as_cdr_template_and_a_fresh_serialization(name):
+def test_same_bytes_as_a_fresh_serialization(name):
     build, n, driver_packer = BUILDS[name]
-    packed, template, driver = PackedCdr(build, n), CdrTemplate(build, n), driver_packer()
+    template, driver = CdrTemplate(build, n), driver_packer()
     rnd = random.Random(name)
     specials = [0.0, -0.0, 1e308, -1e-308, float("inf"), float("-inf")]
     for i in range(300):
         stamp = rnd.randrange(0, 2**31 * 10**9)
         values = [rnd.choice(specials) if i % 7 == 0 else rnd.uniform(-1e4, 1e4)
                   for _ in range(n)]
-        data = packed(stamp, values)
-        assert data == template(stamp, values) == driver(stamp, values)
+        data = template(stamp, values)
+        assert data == driver(stamp, values)
         assert data == serialize_for_bag(build(stamp, values))
 
 
 def test_a_layout_that_depends_on_the_values_is_refused():
     with pytest.raises(ValueError):
-        PackedCdr(lambda st, v: String(data=f"{v[0]}"), 1, stamped=False)
+        CdrTemplate(lambda st, v: String(data=f"{v[0]}"), 1, stamped=False)
 
 
 def test_the_wrong_number_of_values_is_an_error():
     build, n, _ = BUILDS["motor_state"]
     with pytest.raises(ValueError):
-        PackedCdr(build, n)(0, (1.0, 2.0))
+        CdrTemplate(build, n)(0, (1.0, 2.0))
