@@ -67,11 +67,23 @@ def _argv(target: str, run: Path) -> list[str]:
     if target == "monitor":
         return [str(VENV_BIN / "monitor"), "--ros-args", *shared, "--params-file",
                 str(CONFIG / "monitor.yaml"), "-p", f"monitor:bag_dir:={run / 'bag'}"]
+    # A phase is a moment of the jump only on the lockstep clock: in real time a loaded
+    # machine may starve the pipeline into a safe stop (phase fault) before that phase comes.
+    # At one simulated second per second, the run after the phase lasts as it does in real time.
     if target == "evrr_jump":  # on the test's domain, so its phases can be watched
         return [str(VENV_BIN / "evrr_jump"), "--out-dir", str(run), "--no-plot", "--domain-id",
-                "env"]
+                "env", "--clock", "lockstep", "--real-time-factor", "1"]
     return [str(VENV_BIN / "evrr_launch"), "--log-dir", str(run / "logs"), "--bag-dir",
-            str(run / "bag"), "--set", "jump_controller:auto_start=true"]
+            str(run / "bag"), "--clock", "lockstep", "--set", "jump_controller:auto_start=true",
+            "--set", "driver_node:lockstep.real_time_factor=1.0"]
+
+
+def _run_output(proc: NodeProcess, run: Path) -> str:
+    """The process's own output, then each node log it wrote (the launcher's nodes)."""
+    parts = [proc.output()]
+    parts += [f"--- {log.name}\n{log.read_text(errors='replace')}"
+              for log in sorted((run / "logs").glob("*.log"))]
+    return "\n".join(parts)[-4000:]
 
 
 def _moment(spec: Target, rng: random.Random, session) -> tuple[str, Callable[[], bool]]:
@@ -154,12 +166,15 @@ def test_a_burst_of_signals_ends_the_run_cleanly(target: str, burst: int, seed: 
                        log_path=tmp_path / f"{target}.log").start()
     what, reached = _moment(spec, rng, ros_session)
     sigs = [rng.choice((signal.SIGINT, signal.SIGTERM)) for _ in range(burst)]
+    signalled = False
     try:
-        assert proc.wait_for_output(spec.ready_text, 60.0), proc.output()
+        assert proc.wait_for_output(spec.ready_text, 60.0), _run_output(proc, run)
         if target in ("driver_node", "jump_pipeline"):
             _enable_drive(ros_session)
-        assert wait_until(lambda: reached() or not proc.running, 120.0), (what, proc.output())
-        assert proc.running, f"{target} ended before {what}:\n{proc.output()[-3000:]}"
+        assert wait_until(lambda: reached() or not proc.running, 120.0), \
+            f"{target} never reached {what}:\n{_run_output(proc, run)}"
+        assert proc.running, f"{target} ended before {what}:\n{_run_output(proc, run)}"
+        signalled = True
         for sig in sigs:  # back to back: the second lands while the first is being handled
             if proc.running:
                 proc.proc.send_signal(sig)
@@ -170,8 +185,9 @@ def test_a_burst_of_signals_ends_the_run_cleanly(target: str, burst: int, seed: 
         if proc.running:
             proc.proc.kill()
             proc.proc.wait(10)
-            pytest.fail(f"{target} still running {EXIT_BOUND_S:g} s after the signals "
-                        f"{[s.name for s in sigs]}:\n{proc.output()[-3000:]}")
+            if signalled:
+                pytest.fail(f"{target} still running {EXIT_BOUND_S:g} s after the signals "
+                            f"{[s.name for s in sigs]}:\n{_run_output(proc, run)}")
     out = proc.output()
     assert code in spec.exit_codes, f"exit {code} after {[s.name for s in sigs]}:\n{out[-3000:]}"
     assert "Traceback" not in out, out[-3000:]
