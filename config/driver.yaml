@@ -1,5 +1,5 @@
 # driver_node: the drive backend and the 1 kHz loop. Use together with platform_1dof.yaml (the
-# shared model.* parameters under '/**'). Table and meaning: evrr_drivers/driver_node.py
+# shared model.* parameters under '/**'). Table and meaning: evrr_drivers/driver/config.py
 # (DRIVER_PARAM_SPECS, SIM_PARAM_SPECS) and evrr_drivers/canopen_backend/config.py; every key
 # here is declared by the node and every declared parameter is here (checked by
 # tests/test_driver_node.py). SI units unless the name says otherwise.

@@ -30,7 +30,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "driver_node = evrr_drivers.driver_node:main",
+            "driver_node = evrr_drivers.driver.node:main",
             "elmo_emulator = evrr_drivers.canopen_backend.emulator_cli:main",
             "evrr_launch = evrr_drivers.launcher:main",
             "evrr_jump = evrr_drivers.jump_cli:main",

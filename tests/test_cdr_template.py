@@ -8,7 +8,7 @@ import random
 
 import pytest
 from evrr_control.recording.recorder import CdrTemplate, serialize_for_bag
-from evrr_drivers.driver_node import _command_cdr, _state_cdr, _truth_cdr
+from evrr_drivers.driver.cycle import _command_cdr, _state_cdr, _truth_cdr
 from evrr_msgs_py.drive import CurrentCommand, MotorState
 from evrr_msgs_py.sim import SimTruth
 from std_msgs.msg import String

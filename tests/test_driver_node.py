@@ -27,19 +27,17 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticStatus
 from evrr_control.platform_params import build_platform
 from evrr_drivers.drive import make_drive
-from evrr_drivers.driver_node import (
+from evrr_drivers.driver.config import (
     ALL_PARAM_SPECS,
-    LOOP_DIAG_NAME,
     NODE_NAME,
     NODE_PARAM_SPECS,
-    WATCHDOG_DIAG_NAME,
     DriverConfig,
-    DriverCycle,
-    DriverNode,
-    diagnostics_array,
     drive_config,
     executor_choice,
 )
+from evrr_drivers.driver.cycle import DriverCycle
+from evrr_drivers.driver.diagnostics import LOOP_DIAG_NAME, WATCHDOG_DIAG_NAME, diagnostics_array
+from evrr_drivers.driver.node import DriverNode
 from evrr_drivers.loop_stats import LoopStats
 from evrr_drivers.sim.simulated_elmo import ERROR_OVERCURRENT
 from evrr_msgs_py.domain_lease import try_lease

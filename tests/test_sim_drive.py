@@ -306,7 +306,7 @@ def test_open_close_lifecycle():
 def test_sim_truth_values_are_the_sim_truth_the_driver_publishes(sample_at_sync):
     """sim_truth_values() (the driver's per-period path) is sim_truth() as the published
     (time, values) tuple, through enable, the burst and take-off; None once closed."""
-    from evrr_drivers.driver_node import _truth_values
+    from evrr_drivers.driver.cycle import _truth_values
 
     drive = _drive(sample_at_sync=sample_at_sync)
     drive.request(K.ENABLE)

@@ -89,7 +89,7 @@ def node_param_tables() -> dict[str, list]:
 
     from evrr_control import controller
 
-    from . import driver_node
+    from .driver import config as driver_node
 
     return {"driver_node": driver_node.ALL_PARAM_SPECS,
             "jump_controller": controller.ALL_PARAM_SPECS, "monitor": monitor.PARAM_SPECS}

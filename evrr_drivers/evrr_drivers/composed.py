@@ -20,7 +20,7 @@ from evrr_control.platform_params import model_help_section
 from evrr_msgs_py.node_help import help_requested, print_node_help, summary_of
 from evrr_msgs_py.runtime import EvrrNode, run_nodes
 
-from .driver_node import HELP_EXAMPLE, DriverNode, driver_help_section, run_with_executor
+from .driver.node import HELP_EXAMPLE, DriverNode, driver_help_section, run_with_executor
 
 
 def compose() -> list[EvrrNode]:

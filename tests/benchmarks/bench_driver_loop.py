@@ -131,13 +131,8 @@ def _driver_cycle(node, period_ns: int):
     real rclpy publishers (the composed form, without a controller's own cost)."""
     from evrr_control.platform_params import build_platform
     from evrr_drivers.drive import make_drive
-    from evrr_drivers.driver_node import (
-        ALL_PARAM_SPECS,
-        DriverConfig,
-        DriverCycle,
-        drive_config,
-        raw_publish,
-    )
+    from evrr_drivers.driver.config import ALL_PARAM_SPECS, DriverConfig, drive_config
+    from evrr_drivers.driver.cycle import DriverCycle, raw_publish
     from evrr_msgs_py.drive import DriveRequestKind
 
     from evrr_msgs_py import topics

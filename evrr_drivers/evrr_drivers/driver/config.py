@@ -1,0 +1,265 @@
+"""driver_node's parameters (the README's driver_node table), DriverConfig (validated
+values) and the mapping each backend is built from."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from evrr_control.platform_params import MODEL_PARAM_SPECS
+from evrr_msgs_py.lockstep import CLOCK_CHOICES
+from evrr_msgs_py.overrides import pre_node_value
+from evrr_msgs_py.params import ParameterConfigError, ParamSpec
+
+from ..canopen_backend.config import CANOPEN_PARAM_SPECS, LOCKSTEP_REPLY_KEY, MAX_CURRENT_KEY
+from ..command_slot import (
+    MAX_AGE_LIMIT,
+)
+from ..drive import BACKENDS
+from ..rt_loop import RtSettings, RtSetupError, parse_affinity
+
+NODE_NAME = "driver_node"
+RPM = 2.0 * math.pi / 60.0
+NO_AFFINITY = [-1]  # ROS 2 parameters cannot carry a typed empty list
+
+# The motor model's peak current (config/platform_1dof.yaml): the highest current limit a
+# driver may be given (the drive's own peak, 0x6073, is checked by the canopen backend).
+MOTOR_PEAK_PARAM = "model.motor.iq_peak"
+
+
+@dataclass(frozen=True)
+class BoundedParamSpec(ParamSpec):
+    """A parameter whose upper bound is another parameter's value (the table shows its name;
+    DriverConfig.from_values checks it once both values are known)."""
+
+    bound: str = ""
+
+    def allowed_text(self) -> str:
+        lo = "-inf" if self.min is None else f"{self.min:g}"
+        return f"[{lo}, {self.bound}]" + (f" {self.unit}" if self.unit else "")
+
+
+DRIVER_PARAM_SPECS: list[ParamSpec] = [
+    ParamSpec("backend", "sim", "drive backend", choices=BACKENDS),
+    ParamSpec("control_rate_hz", 1000, "control loop rate (the plant and drive period)", "Hz",
+              min=100, max=2000),
+    ParamSpec("watchdog_ms", 5.0,
+              "no fresh command for this long (stream started, drive enabled) -> safe stop", "ms",
+              min=1.0, max=100.0),
+    BoundedParamSpec("iq_limit_a", 92.0,
+                     "current limit: commands beyond +-iq_limit_a are clamped (counted, "
+                     "warned); at most the motor's peak current", "A",
+                     min=0.1, bound=MOTOR_PEAK_PARAM),
+    ParamSpec("command_nan_policy", "safe_stop",
+              "NaN/inf command: safe_stop (zero current, quick stop) | reject (drop, count)",
+              choices=("safe_stop", "reject")),
+    ParamSpec("command_max_age_cycles", 1,
+              "oldest state a command may answer and still be applied (1: only the previous "
+              "cycle's state; older commands are counted late and dropped)", "cycles",
+              min=1, max=MAX_AGE_LIMIT),
+    ParamSpec("sched_priority", 50,
+              "SCHED_FIFO priority of the loop thread (0: don't ask; warns if not permitted)",
+              min=0, max=99),
+    ParamSpec("executor_sched_priority", 40,
+              "SCHED_FIFO priority of the process's other threads (executor, middleware), "
+              "below sched_priority: a GIL holder preempted by other programs stalls the loop "
+              "(0 or sched_priority 0: leave them alone)", min=0, max=98),
+    ParamSpec("cpu_affinity", list(NO_AFFINITY),
+              "CPUs the loop thread may run on ([-1]: no pinning; warns if not permitted)"),
+    ParamSpec("lock_memory", True, "mlockall the process (warns if not permitted)"),
+    ParamSpec("spin_us", 0,
+              "wake this early and busy-wait to the deadline (trades CPU for wake-up jitter)",
+              "us", min=0, max=200),
+    ParamSpec("executor", "single", "rclpy executor serving subscriptions and timers",
+              choices=("single", "events")),
+    ParamSpec("clock", "realtime",
+              "realtime: the 1 kHz loop on the machine's clock (hardware); lockstep: simulated "
+              "backends only, the driver owns simulation time (/clock) and advances one period "
+              "when every participant lets it (evrr_msgs_py.lockstep)", choices=CLOCK_CHOICES),
+    ParamSpec("lockstep.participants", ["monitor"],
+              "lockstep: nodes whose permits on /evrr/lockstep the clock waits for (a paused "
+              "start until each has sent one); [''] = none"),
+    ParamSpec("lockstep.command_source", "",
+              "lockstep: the participant that answers every motor state with a current "
+              "command (a separate-process controller); the clock waits for each answer. "
+              "'' = none (composed: the controller is stepped inside the cycle)"),
+    ParamSpec("lockstep.timeout_ms", 5000.0,
+              "lockstep: a participant holding the clock and silent this long (its permits "
+              "repeat every 0.25 s while it lives), or a command source's answer missing this "
+              "long, in wall-clock time: lost, fault, safe stop, the clock goes on without it",
+              "ms", min=1000.0, max=3_600_000.0),
+    ParamSpec("lockstep.real_time_factor", 0.0,
+              "lockstep: simulation time per wall-clock time at most (0: as fast as the "
+              "participants allow)", min=0.0, max=1000.0),
+]
+
+# The simulated Elmo's settings (evrr_drivers.sim.SimElmoConfig), 'sim.' + field name.
+# 0.0 for peak_current / overcurrent_trip / bus_voltage means "derive from the motor model".
+_DERIVED_WHEN_ZERO = ("peak_current", "overcurrent_trip", "bus_voltage")
+SIM_PARAM_SPECS: list[ParamSpec] = [
+    ParamSpec("sim.q2_0", -2.27, "initial knee angle of the simulated platform", "rad",
+              min=-math.pi, max=0.0),
+    ParamSpec("sim.q2_dot_0", 0.0, "initial knee speed", "rad/s", min=-1e3, max=1e3),
+    ParamSpec("sim.current_loop_tau", 3e-4, "current-loop time constant (first-order lag)", "s",
+              min=1e-6, max=1e-2),
+    ParamSpec("sim.rated_current", 30.0, "motor rated current 0x6075 (per-mille base)", "A",
+              min=0.001, max=1000.0),
+    ParamSpec("sim.encoder_bits", 18, "encoder resolution", "bit", min=8, max=30),
+    ParamSpec("sim.peak_current", 0.0, "current-loop clamp (0: the motor's iq_peak)", "A",
+              min=0.0, max=1000.0),
+    ParamSpec("sim.overcurrent_trip", 0.0, "|Iq command| tripping 0x2310 (0: 1.25 x peak)", "A",
+              min=0.0, max=1000.0),
+    ParamSpec("sim.overspeed_limit", 6000.0 * RPM, "|omega_m| tripping 0x8400", "rad/s",
+              min=1e-3, max=1e5),
+    ParamSpec("sim.undervoltage_limit", 40.0, "bus voltage tripping 0x3220", "V",
+              min=0.0, max=1e4),
+    ParamSpec("sim.bus_voltage", 0.0, "DC bus voltage (0: the motor's)", "V", min=0.0, max=1e4),
+    ParamSpec("sim.quick_stop_time", 0.01, "peak current to zero in quick stop", "s",
+              min=1e-6, max=10.0),
+    ParamSpec("sim.quick_stop_option_code", 2, "0x605A quick stop option code", min=0, max=8),
+    ParamSpec("sim.encoder_offset", 0.0, "encoder reading at theta_m = 0", "rad",
+              min=-1e6, max=1e6),
+    ParamSpec("sim.velocity_source", "encoder",
+              "velocity feedback: encoder (position differences) | plant", choices=("encoder", "plant")),
+    ParamSpec("sim.sample_at_sync", True,
+              "feedback latched at the period's start (the SYNC), before this period's command "
+              "acts, as a real drive reports it (one period of loop delay); false: at its end "
+              "(no delay)"),
+]
+
+# Read at start-up only, hence read-only: `ros2 param set` is refused instead of ignored.
+DRIVER_PARAM_SPECS = [dataclasses.replace(p, read_only=True) for p in DRIVER_PARAM_SPECS]
+SIM_PARAM_SPECS = [dataclasses.replace(p, read_only=True) for p in SIM_PARAM_SPECS]
+NODE_PARAM_SPECS: list[ParamSpec] = (
+    DRIVER_PARAM_SPECS + SIM_PARAM_SPECS + list(CANOPEN_PARAM_SPECS)
+)
+ALL_PARAM_SPECS: list[ParamSpec] = NODE_PARAM_SPECS + list(MODEL_PARAM_SPECS)
+_SPEC_BY_NAME = {s.name: s for s in ALL_PARAM_SPECS}
+
+
+# ------------------------------------------------------------------------------ configuration
+@dataclass(frozen=True)
+class DriverConfig:
+    backend: str
+    period_ns: int
+    watchdog_ns: int
+    iq_limit_a: float
+    nan_policy: str
+    max_age_cycles: int
+    rt: RtSettings
+    executor: str
+    clock: str = "realtime"
+    lockstep_participants: tuple[str, ...] = ()
+    lockstep_command_source: str = ""
+    lockstep_timeout_ns: int = 5_000_000_000
+    lockstep_real_time_factor: float = 0.0
+
+    @property
+    def lockstep(self) -> bool:
+        return self.clock == "lockstep"
+
+    @property
+    def period_s(self) -> float:
+        return self.period_ns / 1e9
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> DriverConfig:
+        rate = int(values["control_rate_hz"])
+        period_ns = round(1e9 / rate)
+        try:
+            rt = RtSettings(
+                period_ns=period_ns,
+                sched_priority=int(values["sched_priority"]),
+                cpu_affinity=parse_affinity(values["cpu_affinity"]),
+                lock_memory=bool(values["lock_memory"]),
+                spin_ns=int(values["spin_us"]) * 1000,
+                executor_sched_priority=int(values["executor_sched_priority"]),
+            )
+        except RtSetupError as exc:
+            raise ParameterConfigError(f"node '{NODE_NAME}': {exc}") from exc
+        watchdog_ns = round(float(values["watchdog_ms"]) * 1e6)
+        if watchdog_ns < period_ns:
+            raise ParameterConfigError(
+                f"node '{NODE_NAME}': watchdog_ms = {values['watchdog_ms']} is shorter than one "
+                f"control period ({period_ns / 1e6:g} ms at control_rate_hz = {rate})"
+            )
+        iq_limit = float(values["iq_limit_a"])
+        peak = float(values.get(MOTOR_PEAK_PARAM, _SPEC_BY_NAME[MOTOR_PEAK_PARAM].default))
+        if iq_limit > peak:
+            spec = _SPEC_BY_NAME["iq_limit_a"]
+            raise ParameterConfigError(
+                f"node '{NODE_NAME}': parameter 'iq_limit_a' = {iq_limit:g} A is outside "
+                f"[{spec.min:g}, {peak:g}] A: at most the motor's peak current "
+                f"'{MOTOR_PEAK_PARAM}' = {peak:g} A (config/platform_1dof.yaml)")
+        clock = str(values["clock"])
+        backend = str(values["backend"])
+        if clock == "lockstep" and not _simulated(backend, values):
+            raise ParameterConfigError(
+                f"node '{NODE_NAME}': parameter 'clock' = 'lockstep' needs a simulated drive, "
+                f"but backend '{backend}' without canopen.emulate drives real hardware "
+                "(use clock: realtime, or canopen.emulate: true)")
+        participants = tuple(str(p) for p in values["lockstep.participants"] if str(p))
+        source = str(values["lockstep.command_source"])
+        if len(set(participants)) != len(participants):
+            raise ParameterConfigError(
+                f"node '{NODE_NAME}': parameter 'lockstep.participants' names a node twice: "
+                f"{list(participants)}")
+        if source and source not in participants:
+            raise ParameterConfigError(
+                f"node '{NODE_NAME}': parameter 'lockstep.command_source' = {source!r} must be "
+                f"one of lockstep.participants {list(participants)}")
+        return cls(
+            backend=backend,
+            period_ns=period_ns,
+            watchdog_ns=watchdog_ns,
+            iq_limit_a=float(values["iq_limit_a"]),
+            nan_policy=str(values["command_nan_policy"]),
+            max_age_cycles=int(values["command_max_age_cycles"]),
+            rt=rt,
+            executor=str(values["executor"]),
+            clock=clock,
+            lockstep_participants=participants,
+            lockstep_command_source=source,
+            lockstep_timeout_ns=round(float(values["lockstep.timeout_ms"]) * 1e6),
+            lockstep_real_time_factor=float(values["lockstep.real_time_factor"]),
+        )
+
+
+def _simulated(backend: str, values: Mapping[str, Any]) -> bool:
+    """Whether the backend drives simulated hardware only (lockstep is allowed)."""
+    return backend == "sim" or (backend == "canopen" and bool(values.get("canopen.emulate")))
+
+
+def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_s: float,
+                 lockstep_reply_timeout_s: float = 0.0) -> dict[str, Any]:
+    """The mapping make_drive() gets: the backend's own keys, the control period, the model."""
+    if backend == "sim":
+        cfg: dict[str, Any] = {"control_period": period_s, "platform": platform}
+        for spec in SIM_PARAM_SPECS:
+            key = spec.name.removeprefix("sim.")
+            value = values[spec.name]
+            if key in _DERIVED_WHEN_ZERO and value == 0.0:
+                continue  # None in SimElmoConfig: derived from the motor model
+            cfg[key] = value
+        return cfg
+    # canopen: its own keys plus the control period and, for canopen.emulate, the emulated
+    # drive's settings (the sim keys and the platform).
+    cfg = drive_config("sim", values, platform, period_s)
+    cfg.update({k: v for k, v in values.items() if k.startswith("canopen.")})
+    cfg[MAX_CURRENT_KEY] = float(values["iq_limit_a"])  # the drive enforces it too (0x6073)
+    if lockstep_reply_timeout_s > 0.0:
+        # Lockstep: the emulated slave's answer is waited for, not timed (its thread may be
+        # descheduled for longer than a period on a loaded host; nothing real waits meanwhile).
+        cfg[LOCKSTEP_REPLY_KEY] = lockstep_reply_timeout_s
+    return cfg
+
+
+def executor_choice(argv: Sequence[str]) -> str:
+    spec = _SPEC_BY_NAME["executor"]
+    value = pre_node_value(argv, NODE_NAME, "executor", spec.default)
+    spec.check_value(value, f"node '{NODE_NAME}'")
+    return str(value)
+

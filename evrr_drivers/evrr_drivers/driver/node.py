@@ -1,0 +1,442 @@
+"""driver_node: owns one drive backend and runs the 1 kHz loop (architecture: "The 1 kHz
+pipeline").
+
+Per cycle (loop thread, evrr_drivers.rt_loop): drive requests from the topic are handed to the
+drive; the newest current command is judged (evrr_drivers.command_slot) and the watchdog
+checked; ONE exchange() with the drive; MotorState published with the cycle's stamp; DriveStatus
+published when it changes (latched); SimTruth published (sim backend); the in-process cycle hook,
+if any, stepped.
+
+Reactions (documented contract of the node):
+- Start-up: the drive is opened disabled and stays disabled until an explicit `enable` on
+  DRIVE_REQUEST; the command in force is zero and commands received before the enable request
+  are discarded.
+- Watchdog: once a command has been applied with the drive OPERATION_ENABLED, no fresh command
+  for watchdog_ms (measured on the loop's deadlines) -> the cycle that notices sends zero
+  current, the next one quick-stops (drive.safe_stop), logged, DriveStatus safe_stop=true with
+  the reason in `fault`, and /diagnostics.
+- NaN/inf command: command_nan_policy 'safe_stop' (default) -> the same safe stop (zero
+  current in the cycle that takes it, quick stop the next); 'reject' -> dropped and counted,
+  the previous command stays in force (the watchdog still runs).
+- |Iq command| > iq_limit_a: clamped to +-iq_limit_a, counted (`clamped` in /diagnostics) and
+  warned at most once a second.
+- Drive fault (FAULT / FAULT_REACTION_ACTIVE): the same safe stop, the drive's error code and
+  text on drive_status and /diagnostics.
+- A safe stop holds (commands ignored and counted, zero current) until an explicit `enable` or
+  `fault_reset` request. `disable` / `quick_stop` requests zero the command and stand the
+  watchdog down.
+- Bad configuration (unknown backend, node id out of 1..127, parameter out of range, a drive
+  that does not come up): message naming the cause on stderr, exit 2, the drive closed
+  (disabled), nothing left running.
+
+Composition: DriverNode(cycle_hook=f) with f(MotorState) -> float | None steps a controller in
+the loop thread after each published state; its command is applied at the next cycle (topic
+commands are then ignored) and published on CURRENT_COMMAND for the recorder.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from evrr_control.platform_params import build_platform, model_help_section
+from evrr_control.recording.recorder import serialize_for_bag
+from evrr_msgs_py.drive import (
+    ContractError,
+    CurrentCommand,
+    DriveRequest,
+    DriveState,
+)
+from evrr_msgs_py.lockstep import LockstepPermit
+from evrr_msgs_py.node_help import ParamSection, help_requested, print_node_help, summary_of
+from evrr_msgs_py.params import ParameterConfigError, declare_parameters
+from evrr_msgs_py.runtime import (
+    EXIT_CONFIG_ERROR,
+    EXIT_RUNTIME_ERROR,
+    ConfigurationError,
+    EvrrNode,
+    run_node,
+)
+from rclpy.duration import Duration
+from rclpy.parameter import Parameter
+
+from evrr_msgs_py import qos, topics
+
+from ..drive import Drive, DriveConfigError, DriveError, make_drive
+from ..lockstep_clock import LockstepGate, LockstepLoop, LostParticipant
+from ..loop_stats import LoopStats
+from ..rt_loop import PeriodicLoop
+from .config import (
+    ALL_PARAM_SPECS,
+    NO_AFFINITY,
+    NODE_NAME,
+    NODE_PARAM_SPECS,
+    DriverConfig,
+    drive_config,
+    executor_choice,
+)
+from .cycle import CycleHook, DriverCycle, raw_publish
+from .diagnostics import DIAGNOSTICS_PERIOD_S, _kv, diagnostics_array
+
+# No torque possible: what close() must leave the drive in.
+_DISABLED_STATES = (DriveState.NOT_READY_TO_SWITCH_ON, DriveState.SWITCH_ON_DISABLED,
+                    DriveState.READY_TO_SWITCH_ON, DriveState.FAULT)
+CLOSE_ACK_TIMEOUT_S = 1.0  # the last drive status reaching its readers at shutdown
+
+
+
+# ------------------------------------------------------------------------------ the node
+def _normalise_affinity_override(node: EvrrNode) -> None:
+    """`cpu_affinity: []` in a params file arrives untyped; read it as 'no pinning'."""
+    overrides = node._parameter_overrides  # rclpy has no public getter (as evrr_msgs_py.params)
+    p = overrides.get("cpu_affinity")
+    if p is not None and p.type_ in (Parameter.Type.NOT_SET, Parameter.Type.BYTE_ARRAY) \
+            and not p.value:
+        overrides["cpu_affinity"] = Parameter("cpu_affinity", value=list(NO_AFFINITY))
+
+
+class DriverNode(EvrrNode):
+    """The driver node; construction either finishes with the loop running or raises with
+    nothing left behind (drive closed, node destroyed)."""
+
+    def __init__(self, cycle_hook: CycleHook | None = None,
+                 bind_cycle: Callable[[DriverCycle], None] | None = None,
+                 **node_kwargs: Any) -> None:
+        """bind_cycle(cycle), when given, is called with the DriverCycle before its loop
+        starts (the composed controller reads the drive status and hands its drive requests
+        to the cycle directly)."""
+        super().__init__(NODE_NAME, **node_kwargs)
+        self.drive: Drive | None = None
+        self.loop: PeriodicLoop | LockstepLoop | None = None
+        self.cycle: DriverCycle | None = None
+        self.gate: LockstepGate | None = None
+        try:
+            self._start(cycle_hook, bind_cycle)
+        except BaseException:
+            self._teardown()
+            self.destroy_node()
+            raise
+
+    def _start(self, cycle_hook: CycleHook | None,
+               bind_cycle: Callable[[DriverCycle], None] | None) -> None:
+        _normalise_affinity_override(self)
+        values = declare_parameters(self, ALL_PARAM_SPECS)
+        self.values = values
+        config = DriverConfig.from_values(values)
+        self.config = config
+        platform = build_platform(values)
+        try:
+            drive = make_drive(config.backend, drive_config(
+                config.backend, values, platform, config.period_s,
+                config.lockstep_timeout_ns / 1e9 if config.lockstep else 0.0))
+            self.drive = drive
+            drive.open()
+            # The canopen backend reads its units (0x6075) from the drive in open().
+            if config.iq_limit_a > drive.units.max_current_a:
+                raise DriveConfigError(
+                    "iq_limit_a", config.iq_limit_a,
+                    f"<= {drive.units.max_current_a:g} A (32767 per-mille of the rated current)")
+        except DriveConfigError as exc:
+            raise ConfigurationError(f"node '{NODE_NAME}' ({config.backend} backend): {exc}"
+                                     ) from exc
+        except DriveError as exc:
+            raise ConfigurationError(
+                f"node '{NODE_NAME}': the {config.backend} drive did not come up: {exc}"
+            ) from exc
+
+        lockstep = config.lockstep
+        self._pub_state = self.create_publisher(
+            topics.MOTOR_STATE.msg_type, topics.MOTOR_STATE.name,
+            topics.stream_qos(topics.MOTOR_STATE, lockstep))
+        # Lockstep: a writer history of one sample makes Fast DDS piggyback a heartbeat on
+        # every status, so its acknowledgements come within a round trip (with the contract's
+        # 10 they wait for the periodic heartbeat, 3 s). Every status is acknowledged before
+        # the next, so none is overwritten unsent.
+        self._pub_status = self.create_publisher(
+            topics.DRIVE_STATUS.msg_type, topics.DRIVE_STATUS.name,
+            qos.ACKED_LATCHED if config.lockstep else topics.DRIVE_STATUS.qos)
+        self._pub_command = self.create_publisher(
+            topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name,
+            topics.stream_qos(topics.CURRENT_COMMAND, lockstep))
+        self._pub_truth = None
+        if drive.sim_truth() is not None:
+            self._pub_truth = self.create_publisher(
+                topics.SIM_TRUTH.msg_type, topics.SIM_TRUTH.name,
+                topics.stream_qos(topics.SIM_TRUTH, lockstep))
+        self._pub_diag = self.create_publisher(
+            topics.DIAGNOSTICS.msg_type, topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.qos)
+
+        logger = self.get_logger()
+        self.cycle = DriverCycle(
+            drive, config,
+            publish_state=raw_publish(self._pub_state),
+            publish_status=self._publish_status_acked if config.lockstep
+            else self._pub_status.publish,
+            publish_truth=raw_publish(self._pub_truth) if self._pub_truth is not None else None,
+            publish_command=raw_publish(self._pub_command),
+            log=self._log,
+            cycle_hook=cycle_hook,
+            epoch_offset_ns=0 if config.lockstep else None,  # lockstep: stamps are sim time
+        )
+        if bind_cycle is not None:
+            bind_cycle(self.cycle)
+        self._malformed = 0
+        self._other_driver_seen = False
+        # Subscriptions in this order: the executor serves ready ones in creation order, so a
+        # drive request sent before a command (or before a permit) is handled before it.
+        self.create_subscription(
+            topics.DRIVE_REQUEST.msg_type, topics.DRIVE_REQUEST.name, self._on_request,
+            topics.DRIVE_REQUEST.qos)
+        if config.lockstep:
+            self.gate = LockstepGate(config.lockstep_participants,
+                                     config.lockstep_command_source, config.lockstep_timeout_ns)
+            self._pub_clock = self.create_publisher(
+                topics.CLOCK.msg_type, topics.CLOCK.name, topics.CLOCK.qos)
+            self._clock_msg = topics.CLOCK.msg_type()
+            self._own_clock_source = self._take_own_clock()
+            self.create_subscription(topics.LOCKSTEP.msg_type, topics.LOCKSTEP.name,
+                                     self._on_permit, topics.LOCKSTEP.qos)
+        if cycle_hook is None:
+            # With a hook the commands come from it (and we would only hear our own).
+            self.create_subscription(
+                topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name, self._on_command,
+                qos.COMMAND_INTAKE)
+        self.stats = LoopStats(config.period_ns)
+        self._diag_cycles = 0
+        self._diag_overruns = 0
+        # On simulation time in lockstep (use_sim_time): a second of the simulated run.
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+
+        if config.lockstep:
+            self.loop = LockstepLoop(
+                self.cycle.step, config.period_ns, self.gate, self._publish_clock,
+                self._on_lockstep_lost, self.stats, config.lockstep_real_time_factor,
+                name="evrr_driver_lockstep", on_error=self._on_loop_error,
+                on_waiting=self._log_paused)
+            self.loop.start()
+            logger.info(
+                f"lockstep clock: {1e9 / config.period_ns:g} Hz of simulation time, backend "
+                f"{config.backend}, participants {list(config.lockstep_participants)}, "
+                f"command source {config.lockstep_command_source or 'none'}, real-time factor "
+                f"{config.lockstep_real_time_factor or 'unlimited'}, timeout "
+                f"{config.lockstep_timeout_ns / 1e6:g} ms; clock paused until every "
+                f"participant has sent a permit; drive disabled until an 'enable' request")
+            return
+        self.loop = PeriodicLoop(self.cycle.step, config.rt, self.stats,
+                                 name="evrr_driver_loop", on_error=self._on_loop_error)
+        report = self.loop.start()
+        if self.loop.error is not None:
+            raise ConfigurationError(f"node '{NODE_NAME}': loop set-up failed: {self.loop.error}")
+        for warning in report.warnings:
+            logger.warning(warning)
+        logger.info(
+            f"loop running: {1e9 / config.period_ns:g} Hz, backend {config.backend}, "
+            f"SCHED_FIFO {config.rt.sched_priority if report.sched_fifo else 'off'} "
+            f"(other threads: {report.others_fifo} at {config.rt.executor_sched_priority}), "
+            f"affinity {list(report.affinity) or 'none'}, memory locked "
+            f"{str(report.memory_locked).lower()}, watchdog {config.watchdog_ns / 1e6:g} ms, "
+            f"iq_limit {config.iq_limit_a:g} A; drive disabled until an 'enable' request"
+        )
+
+    # -- lockstep ---------------------------------------------------------------------------
+    def _take_own_clock(self):
+        """The driver is the clock: its node's ROS clock (use_sim_time) is set from the loop
+        directly instead of through a subscription to its own /clock, a 1 kHz callback that
+        would contend with the loop for the GIL. Returns the clock callback to call per cycle
+        (rclpy's TimeSource, the same code the subscription runs), or None without sim time."""
+        source = self._time_source  # rclpy has no public handle on the node's TimeSource
+        if not source.ros_time_is_active:
+            return None
+        if source._clock_sub is not None:
+            self.destroy_subscription(source._clock_sub)
+            source._clock_sub = None
+        return source.clock_callback
+
+    def _publish_clock(self, t_ns: int) -> None:
+        stamp = self._clock_msg.clock
+        stamp.sec, stamp.nanosec = divmod(t_ns, 1_000_000_000)
+        self._pub_clock.publish(self._clock_msg)
+        if self._own_clock_source is not None:
+            self._own_clock_source(self._clock_msg)
+
+    def _publish_status_acked(self, msg: Any) -> None:
+        """Lockstep: the status reaches every reader before the state that follows it."""
+        self._pub_status.publish(msg)
+        limit = Duration(nanoseconds=self.config.lockstep_timeout_ns)
+        if not self._pub_status.wait_for_all_acked(limit):
+            self.get_logger().warning("lockstep: drive status not acknowledged by every "
+                                      "reader within lockstep.timeout_ms")
+
+    def _on_permit(self, msg: Any) -> None:
+        try:
+            permit = LockstepPermit.from_msg(msg)
+        except ContractError as exc:
+            self.get_logger().warning(f"malformed lockstep permit ignored: {exc}")
+            return
+        if not self.gate.permit(permit.participant, permit.until_ns) \
+                and self.gate.unknown_permits == 1:
+            self.get_logger().warning(
+                f"lockstep permit from '{permit.participant}', not one of "
+                f"lockstep.participants {self.gate.participants}: ignored")
+
+    def _on_lockstep_lost(self, lost: LostParticipant) -> None:
+        """Loop thread: a participant stopped answering; the drive goes to a safe stop."""
+        self.cycle.request_safe_stop(lost.reason)
+
+    def _log_paused(self, missing: list[str]) -> None:
+        self.get_logger().info(f"lockstep clock paused at t = 0: waiting for a permit on "
+                               f"{topics.LOCKSTEP.name} from {missing}")
+
+    def _log(self, level: str, text: str) -> None:
+        # rclpy keys its loggers on the call site and refuses one site with two severities.
+        logger = self.get_logger()
+        if level == "error":
+            logger.error(text)
+        elif level == "warn":
+            logger.warning(text)
+        else:
+            logger.info(text)
+
+    # -- executor-thread callbacks ----------------------------------------------------------
+    def _on_command(self, msg: Any) -> None:
+        try:
+            cmd = CurrentCommand.from_msg(msg)
+        except ContractError as exc:
+            self._malformed += 1
+            self.get_logger().warning(f"malformed current command ignored: {exc}",
+                                      throttle_duration_sec=1.0)
+            return
+        self.cycle.submit_command(cmd.answers_stamp_ns, cmd.iq_command)
+        if self.gate is not None:
+            self.gate.answered(cmd.answers_stamp_ns)
+
+    def _on_request(self, msg: Any) -> None:
+        try:
+            request = DriveRequest.from_msg(msg)
+        except ContractError as exc:
+            self.get_logger().warning(str(exc))
+            return
+        self.cycle.submit_request(request.kind)
+
+    def _check_single_driver(self) -> None:
+        """A second /evrr/motor_state publisher on this domain is a second pipeline (or a
+        replay) whose controller's commands this driver would take: stop, say so."""
+        if self._other_driver_seen:
+            return
+        writers = self.count_publishers(topics.MOTOR_STATE.name)
+        if writers > 1:
+            self._other_driver_seen = True
+            reason = (f"another publisher of {topics.MOTOR_STATE.name} on ROS domain "
+                      f"{self.context.get_domain_id()} ({writers} in all): a second pipeline or a "
+                      "replay, whose commands could reach this drive; run each pipeline on "
+                      "its own domain (evrr_jump does by default)")
+            self.get_logger().error(f"safe stop: {reason}")
+            self.cycle.request_safe_stop(reason)
+
+    def _publish_diagnostics(self) -> None:
+        self._check_single_driver()
+        cycles = self.stats.cycles
+        stamp_ns = (self.cycle.last_stamp_ns if self.config.lockstep
+                    else self.cycle.epoch_offset_ns + time.monotonic_ns())
+        msg = diagnostics_array(
+            stamp_ns, self.stats,
+            cycles - self._diag_cycles, self.cycle, self.get_fully_qualified_name(),
+            self._diag_overruns,
+        )
+        msg.status[0].values.append(_kv("commands_malformed", self._malformed))
+        msg.status[0].values.append(_kv("clock", self.config.clock))
+        if self.gate is not None:
+            msg.status[0].values += [
+                _kv("sim_time_s", self.cycle.last_stamp_ns / 1e9),
+                _kv("lockstep_waiting_for", ",".join(self.gate.missing())),
+                _kv("lockstep_lost", ",".join(p.participant for p in self.gate.lost)),
+            ]
+        self._diag_cycles = cycles
+        self._diag_overruns = self.stats.overruns
+        self._pub_diag.publish(msg)
+
+    def _on_loop_error(self, exc: BaseException) -> None:
+        """Loop thread: the cycle raised (drive/bus failure). Stop the drive, end the process."""
+        self.get_logger().error(f"control loop stopped: {type(exc).__name__}: {exc}")
+        try:
+            if self.drive is not None:
+                self.drive.safe_stop(f"control loop failed: {exc}")
+        except Exception as stop_exc:  # the bus may be gone; close() still tries
+            self.get_logger().error(f"safe stop after loop failure failed: {stop_exc}")
+        self.request_exit(EXIT_RUNTIME_ERROR)
+
+    # -- shutdown ---------------------------------------------------------------------------
+    def _teardown(self) -> None:
+        if self.loop is not None:
+            self.loop.stop()
+            self.loop = None
+        if self.drive is not None:
+            drive, self.drive = self.drive, None
+            try:
+                drive.close()
+            finally:
+                self._report_closed(drive)
+
+    def _report_closed(self, drive: Drive) -> None:
+        """The state close() left the drive in: logged, and published as the last drive
+        status (acknowledged, bounded) so the recording ends with it."""
+        state = getattr(drive, "state", None)
+        if not isinstance(state, DriveState) or self.cycle is None:
+            return
+        disabled = state in _DISABLED_STATES
+        (self.get_logger().info if disabled else self.get_logger().error)(
+            f"shutdown: zero current, drive {state.value}"
+            + ("" if disabled else " (NOT disabled: check the drive)"))
+        status = self.cycle.closed_status(state, int(getattr(drive, "statusword", 0)))
+        if status is None:
+            return
+        try:
+            self._pub_status.publish(serialize_for_bag(status.to_msg()))
+            self._pub_status.wait_for_all_acked(Duration(seconds=CLOSE_ACK_TIMEOUT_S))
+        except Exception as exc:  # rclpy already shutting down: the log line stands
+            self.get_logger().warning(f"final drive status not published: {exc}")
+
+    def close(self) -> None:
+        self._teardown()
+
+
+def run_with_executor(runner: Callable[[list[str], str], int],
+                      argv: Sequence[str] | None = None) -> int:
+    """Resolve the 'executor' parameter before any node exists, then run."""
+    args = list(sys.argv if argv is None else argv)
+    try:
+        executor = executor_choice(args)
+    except ParameterConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_CONFIG_ERROR
+    return runner(args, executor)
+
+
+def driver_help_section() -> ParamSection:
+    return ParamSection("parameters of driver_node (config/driver.yaml; the README's "
+                        "\"driver_node\" table)", NODE_PARAM_SPECS)
+
+
+HELP_SUMMARY = (
+    f"{summary_of(__doc__)}\n\nPublishes /evrr/motor_state every cycle, /evrr/drive_status, "
+    "/diagnostics and (simulated drives) /evrr/sim_truth; takes /evrr/current_command and "
+    "/evrr/drive_request. The drive starts disabled: only an explicit 'enable' on "
+    "/evrr/drive_request powers it; watchdog, NaN and fault reactions: README \"Safety "
+    "behaviour (driver_node)\".")
+HELP_EXAMPLE = ("{prog} --ros-args --params-file config/platform_1dof.yaml --params-file "
+                "config/driver.yaml{more} -p driver_node:watchdog_ms:=10")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv if argv is None else argv)
+    if help_requested(args):  # before anything touches ROS: --help never starts the loop
+        return print_node_help(NODE_NAME, HELP_SUMMARY,
+                               [driver_help_section(), model_help_section()],
+                               example=HELP_EXAMPLE.format(prog=NODE_NAME, more=""))
+    return run_with_executor(lambda args, ex: run_node(DriverNode, args, executor=ex), args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
