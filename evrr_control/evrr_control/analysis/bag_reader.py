@@ -17,17 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ..recording.mcap_bag import (
     METADATA_FILE,
     BagFormatError,
     custom_data_of,
     find_mcap_files,
+    offered_qos_of,
     scan_mcap,
 )
-
-_DEF_SEPARATOR = "=" * 80
 
 
 class BagReadError(ValueError):
@@ -46,7 +43,7 @@ class TopicInfo:
     name: str
     type_name: str
     count: int
-    offered_qos: list[dict[str, Any]] = field(default_factory=list)
+    offered_qos: list[dict[str, Any]] = field(default_factory=list)  # rosbag2 v9 form
     msgdef: str = ""
 
 
@@ -87,18 +84,10 @@ class Bag:
 
 
 # --------------------------------------------------------------------------- raw access
-def _qos_list(value: Any) -> list[dict[str, Any]]:
-    if isinstance(value, str):
-        try:
-            value = yaml.safe_load(value) if value else []
-        except yaml.YAMLError:
-            return []
-    return [dict(v) for v in value] if isinstance(value, list) else []
-
-
 def _read_with_rosbags(path: Path, topics: set[str] | None) -> RawBag:
     from rosbags.rosbag2 import Reader
     from rosbags.rosbag2.errors import ReaderError
+    from rosbags.rosbag2.metadata import dump_qos_v9
 
     try:
         reader = Reader(path)
@@ -111,7 +100,8 @@ def _read_with_rosbags(path: Path, topics: set[str] | None) -> RawBag:
             info = infos.setdefault(c.topic, TopicInfo(c.topic, c.msgtype, 0))
             info.count += c.msgcount
             ext = getattr(c, "ext", None)
-            info.offered_qos = [_qos_to_dict(q) for q in getattr(ext, "offered_qos_profiles", [])]
+            info.offered_qos = [dict(q) for q in dump_qos_v9(
+                list(getattr(ext, "offered_qos_profiles", [])))]
             info.msgdef = getattr(getattr(c, "msgdef", None), "data", "") or info.msgdef
         wanted = [c for c in reader.connections if topics is None or c.topic in topics]
         messages = [RawMessage(c.topic, t, bytes(d)) for c, t, d in reader.messages(wanted)]
@@ -123,20 +113,6 @@ def _read_with_rosbags(path: Path, topics: set[str] | None) -> RawBag:
         reader.close()
     messages.sort(key=lambda m: m.log_time_ns)
     return RawBag(path, "rosbag2 (rosbags reader)", infos, messages, True, [], custom)
-
-
-def _qos_to_dict(q: Any) -> dict[str, Any]:
-    def t(x: Any) -> dict[str, int]:
-        return {"sec": int(x.sec), "nsec": int(x.nsec)}
-
-    return {
-        "history": q.history.name.lower(), "depth": int(q.depth),
-        "reliability": q.reliability.name.lower(), "durability": q.durability.name.lower(),
-        "deadline": t(q.deadline), "lifespan": t(q.lifespan),
-        "liveliness": q.liveliness.name.lower(),
-        "liveliness_lease_duration": t(q.liveliness_lease_duration),
-        "avoid_ros_namespace_conventions": bool(q.avoid_ros_namespace_conventions),
-    }
 
 
 def _read_by_scan(files: list[Path], topics: set[str] | None, reason: str) -> RawBag:
@@ -161,7 +137,7 @@ def _read_by_scan(files: list[Path], topics: set[str] | None, reason: str) -> Ra
             schema = scan.schemas.get(ch.schema_id)
             infos.setdefault(ch.topic, TopicInfo(
                 ch.topic, schema.name if schema else "", 0,
-                _qos_list(ch.metadata.get("offered_qos_profiles", "")),
+                [dict(q) for q in offered_qos_of(ch.metadata.get("offered_qos_profiles", ""))],
                 schema.data.decode(errors="replace") if schema else ""))
             if ch.message_encoding != "cdr":
                 problems.append(f"topic {ch.topic}: encoding {ch.message_encoding!r} skipped")
@@ -220,26 +196,12 @@ def _typestore_for(raw: RawBag):
         if info.type_name in store.fielddefs or not info.msgdef:
             continue
         try:
-            store.register(_types_from_msgdef(info.type_name, info.msgdef, get_types_from_msg))
+            # rosbags parses the whole schema text: the root definition and every
+            # '=' * 80 / 'MSG: pkg/Type' section after it.
+            store.register(get_types_from_msg(info.msgdef, info.type_name))
         except Exception as exc:  # a definition rosbags cannot parse: its topic is skipped
             raw.problems.append(f"topic {info.name}: type {info.type_name} not readable ({exc})")
     return store
-
-
-def _types_from_msgdef(type_name: str, text: str, parse) -> dict:
-    """Types of a ros2msg schema: the root definition plus the 'MSG: pkg/Type' sections."""
-    types: dict = {}
-    sections = text.split(_DEF_SEPARATOR + "\n")
-    types.update(parse(sections[0], type_name))
-    for section in sections[1:]:
-        head, _, body = section.partition("\n")
-        if head.startswith("MSG: "):
-            name = head[5:].strip()
-            if "/msg/" not in name and "/" in name:
-                pkg, typ = name.split("/", 1)
-                name = f"{pkg}/msg/{typ}"
-            types.update(parse(body, name))
-    return types
 
 
 def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Bag:

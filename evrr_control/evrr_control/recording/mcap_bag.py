@@ -22,6 +22,12 @@ a complete bag from it (like `ros2 bag reindex`, plus the missing summary and fo
 
 Threading: write() only puts the bytes on a bounded queue (never blocks, counts drops); one
 writer thread serialises records to disk, so the callers (ROS callbacks) stay off the disk.
+
+What rosbags does here: the QoS model and its v9 form (parse_qos, dump_qos_v9), message
+definitions and hashes (the typestore). Why not rosbags' own Writer: its MCAP storage holds a
+chunk of up to 1 MiB in memory with no flush by time (no crash bound), writes publish_time =
+log_time and no 'topic_type_hash'; so its metadata.yaml and 'rosbag2' record are mirrored here
+(bag_information), and tests/test_bag_rosbags.py checks them against its Writer field by field.
 """
 
 from __future__ import annotations
@@ -38,13 +44,18 @@ import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+
+if TYPE_CHECKING:
+    from rosbags.interfaces import Qos
+    from rosbags.rosbag2.metadata import Metadata as BagInformation
+    from rosbags.rosbag2.metadata import QosDict
 
 BAG_VERSION = 9
 STORAGE_ID = "mcap"
@@ -127,37 +138,76 @@ def _trimmed(data: bytes, type_name: str) -> bytes:
 
 
 # --------------------------------------------------------------------------- QoS (version 9 form)
-def _duration_dict(duration: Any) -> dict[str, int]:
+# rosbags does the QoS work: its model (rosbags.interfaces.Qos) and the pair its Reader and
+# Writer use for 'offered_qos_profiles', rosbags.rosbag2.metadata.parse_qos (v8 numbers or v9
+# names -> Qos) and dump_qos_v9 (Qos -> the v9 dicts). Those two are plain module functions
+# that rosbags.rosbag2 does not re-export; tests/test_bag_rosbags.py pins what we rely on.
+# Imported on first use, like the typestore: rosbags.rosbag2 adds ~0.1 s to an import.
+def _qos_time(duration: Any) -> dict[str, int]:
+    """An rclpy Duration (or nanoseconds) as v9 sec/nsec; a negative one as 0."""
     ns = int(getattr(duration, "nanoseconds", duration))
     sec, nsec = divmod(max(ns, 0), 1_000_000_000)
-    return {"sec": int(sec), "nsec": int(nsec)}
+    return {"sec": sec, "nsec": nsec}
 
 
-def _policy_name(policy: Any) -> str:
-    return str(getattr(policy, "name", policy)).lower()
+def _policy(policy: Any) -> Any:
+    # By name (what v9 stores); parse_qos takes a plain int as a value.
+    return getattr(policy, "name", policy)
 
 
-def qos_to_dict(profile: Any) -> dict[str, Any]:
-    """An rclpy QoSProfile in rosbag2's metadata version 9 form."""
-    return {
-        "history": _policy_name(profile.history),
+def rosbags_qos(profile: Any) -> Qos:
+    """An rclpy QoSProfile (or anything with its attributes) as a rosbags Qos.
+
+    An adapter: rosbags is ROS-free and has no rclpy converter. The attributes are handed to
+    rosbags' parse_qos, so a policy resolves as rosbags resolves a bag's (unknown -> UNKNOWN).
+    """
+    from rosbags.rosbag2.metadata import parse_qos
+
+    (qos,) = parse_qos([{
+        "history": _policy(profile.history),
         "depth": int(profile.depth),
-        "reliability": _policy_name(profile.reliability),
-        "durability": _policy_name(profile.durability),
-        "deadline": _duration_dict(profile.deadline),
-        "lifespan": _duration_dict(profile.lifespan),
-        "liveliness": _policy_name(profile.liveliness),
-        "liveliness_lease_duration": _duration_dict(profile.liveliness_lease_duration),
+        "reliability": _policy(profile.reliability),
+        "durability": _policy(profile.durability),
+        "deadline": _qos_time(profile.deadline),
+        "lifespan": _qos_time(profile.lifespan),
+        "liveliness": _policy(profile.liveliness),
+        "liveliness_lease_duration": _qos_time(profile.liveliness_lease_duration),
         "avoid_ros_namespace_conventions": bool(profile.avoid_ros_namespace_conventions),
-    }
+    }])
+    return qos
+
+
+def qos_to_dict(profile: Any) -> QosDict:
+    """An rclpy QoSProfile in rosbag2's metadata version 9 form (rosbags' dump_qos_v9)."""
+    from rosbags.rosbag2.metadata import dump_qos_v9
+
+    return dump_qos_v9([rosbags_qos(profile)])[0]
+
+
+def offered_qos_of(profiles: str | Sequence[Mapping[str, Any]]) -> list[QosDict]:
+    """A bag's 'offered_qos_profiles' (a channel's YAML text or metadata.yaml's list, v8 or v9)
+    in the v9 form, as the rosbags Reader parses it (parse_qos) and its Writer dumps it
+    (dump_qos_v9); [] when rosbags cannot parse it (the topic is still read, without QoS)."""
+    from rosbags.rosbag2.errors import ReaderError
+    from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
+
+    try:
+        return dump_qos_v9(parse_qos(profiles))
+    except (ReaderError, KeyError, IndexError, TypeError, ValueError, AttributeError):
+        return []
+
+
+def _yaml_text(data: Any) -> str:
+    # Mirrors rosbags' Writer: a safe dump in block style (PyYAML here, our declared dependency;
+    # rosbags uses ruamel, which orders keys alphabetically: the same YAML to any reader).
+    return yaml.safe_dump(data, default_flow_style=False, sort_keys=False)
 
 
 def qos_profiles_yaml(profiles: Sequence[Mapping[str, Any]]) -> str:
-    """The channel metadata string: the profiles as a YAML list (what rosbag2 stores)."""
-    if not profiles:
-        return ""
-    return yaml.safe_dump([dict(p) for p in profiles], default_flow_style=False,
-                          sort_keys=False).strip()
+    """The channel metadata string: the v9 profiles as a YAML list ('[]' for none).
+
+    Mirrors rosbags.rosbag2.writer.Writer.add_connection, which dumps them inline."""
+    return _yaml_text([dict(p) for p in profiles]).strip()
 
 
 @dataclass(frozen=True)
@@ -201,13 +251,20 @@ class BagSummary:
         return {name: tc.count for name, tc in self.topics.items()}
 
 
-def bag_information(summary: BagSummary) -> dict[str, Any]:
-    """rosbag2_bagfile_information (version 9) for a bag summary."""
+def bag_information(summary: BagSummary) -> BagInformation:
+    """rosbag2_bagfile_information (version 9) for a bag summary.
+
+    Mirrors rosbags.rosbag2.writer.Writer.close, which builds this inline (rosbags has no
+    function for it, and its Writer cannot write our bags: see the module doc). Different on
+    purpose, as rosbag2 writes them: the file is <dir>_0.mcap (rosbags: <dir>.mcap), ros_distro
+    'jazzy' (rosbags: 'rosbags'); and an empty bag starts at 0 (rosbags: 2**63 - 1).
+    """
     start = summary.start_ns if summary.message_count else 0
     rel = summary.mcap_path.name
     return {
         "version": BAG_VERSION,
         "storage_identifier": STORAGE_ID,
+        "relative_file_paths": [rel],
         "duration": {"nanoseconds": summary.duration_ns},
         "starting_time": {"nanoseconds_since_epoch": start},
         "message_count": summary.message_count,
@@ -226,7 +283,6 @@ def bag_information(summary: BagSummary) -> dict[str, Any]:
         ],
         "compression_format": "",
         "compression_mode": "",
-        "relative_file_paths": [rel],
         "files": [
             {
                 "path": rel,
@@ -248,21 +304,20 @@ def _type_hash(type_name: str) -> str:
 
 
 def write_metadata_yaml(summary: BagSummary) -> Path:
-    """Write <bag_dir>/metadata.yaml atomically (temp file + rename)."""
+    """Write <bag_dir>/metadata.yaml atomically (temp file + rename), as the end of rosbags'
+    Writer.close does."""
     path = summary.bag_dir / METADATA_FILE
     tmp = path.with_suffix(".yaml.tmp")
-    text = yaml.safe_dump({"rosbag2_bagfile_information": bag_information(summary)},
-                          default_flow_style=False, sort_keys=False)
-    tmp.write_text(text)
+    tmp.write_text(_yaml_text({"rosbag2_bagfile_information": bag_information(summary)}))
     os.replace(tmp, path)
     return path
 
 
 def _add_rosbag2_record(writer: Writer, summary: BagSummary) -> None:
-    """The 'rosbag2' metadata record (the bag information as YAML), as rosbag2 ends a file."""
+    """The 'rosbag2' metadata record (the bag information as YAML), as rosbag2 ends a file
+    (mirrors rosbags.rosbag2.storage_mcap.McapWriter.close, which writes it in raw MCAP)."""
     writer.add_metadata(ROSBAG2_METADATA_RECORD, {
-        "serialized_metadata": yaml.safe_dump(bag_information(summary),
-                                              default_flow_style=False, sort_keys=False)})
+        "serialized_metadata": _yaml_text(bag_information(summary)).strip()})
 
 
 # --------------------------------------------------------------------------- the writer
@@ -622,17 +677,6 @@ def scan_mcap(path: str | Path) -> McapScan:
         return scan
 
 
-def _qos_from_channel(channel: Channel) -> tuple[Mapping[str, Any], ...]:
-    text = channel.metadata.get("offered_qos_profiles", "")
-    if not text:
-        return ()
-    try:
-        loaded = yaml.safe_load(text)
-    except yaml.YAMLError:
-        return ()
-    return tuple(p for p in loaded if isinstance(p, dict)) if isinstance(loaded, list) else ()
-
-
 def find_mcap_files(bag_dir: Path) -> list[Path]:
     return sorted(p for p in bag_dir.glob("*.mcap") if p.is_file())
 
@@ -701,8 +745,9 @@ def _summary_of_scan(bag_dir: Path, scan: McapScan, custom: Mapping[str, str]) -
     topic_of: dict[int, str] = {}
     for cid, ch in scan.channels.items():
         schema = scan.schemas.get(ch.schema_id)
+        qos = tuple(offered_qos_of(ch.metadata.get("offered_qos_profiles", "")))
         by_topic.setdefault(ch.topic, TopicCount(BagTopic(
-            ch.topic, schema.name if schema else "", _qos_from_channel(ch), ch.message_encoding)))
+            ch.topic, schema.name if schema else "", qos, ch.message_encoding)))
         topic_of[cid] = ch.topic
     start, end, count = 2**63 - 1, 0, 0
     for m in scan.messages:
