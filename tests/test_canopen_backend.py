@@ -24,6 +24,7 @@ from pathlib import Path
 import can
 import canopen
 import pytest
+from evrr_drivers.backends import build_emulated_canopen
 from evrr_drivers.canopen_backend import CanopenDrive, EmulatedElmoSlave, elmo_eds_path
 from evrr_drivers.canopen_backend.config import LOCKSTEP_REPLY_KEY
 from evrr_drivers.drive import make_drive
@@ -484,10 +485,10 @@ def test_canopen_backend_follows_the_sim_backend_trajectory() -> None:
     assert any(e[3] < 3067 for e in expected[200:245])  # Iq actual under the command late
 
     for _attempt in range(3):
-        drive = CanopenDrive({"canopen.emulate": True, **settings_})
+        drive, emulator = build_emulated_canopen(settings_)
         drive.open()
         inputs = Recorder()
-        drive.emulated_slave.on_sync = inputs
+        emulator.slave.on_sync = inputs
         try:
             with patient(drive):
                 got, complete = run_commands(drive, commands)
@@ -553,7 +554,7 @@ def test_unknown_or_mistyped_settings_are_config_errors() -> None:
     with pytest.raises(DriveConfigError, match=r"canopen\.bitrate"):
         CanopenDrive({"canopen.bitrate": "fast"})
     with pytest.raises(DriveConfigError, match=r"q2_0"):
-        CanopenDrive({"canopen.emulate": True, "q2_0": 1.0})
+        make_drive("canopen", {"canopen.emulate": True, "q2_0": 1.0})
 
 
 def test_a_can_interface_that_does_not_exist_is_named() -> None:

@@ -1,21 +1,21 @@
 """The one drive interface every backend implements (sim, canopen; later ethercat), the
-per-cycle feedback record, a reusable sequencing helper and the backend factory."""
+per-cycle feedback record and a reusable sequencing helper. make_drive and BACKENDS are the
+backend factory's (evrr_drivers.backends, which imports no backend until one is asked for),
+re-exported here."""
 
 from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 from evrr_msgs_py.drive import DriveRequestKind, DriveState
 from evrr_msgs_py.sim import SimTruth
 
+# The factory imports nothing of this module at import time: no cycle.
+from .backends import BACKENDS, make_drive
 from .cia402 import _ENABLED, PowerSequencer
 from .units import DriveConfigError, DriveError, ElmoUnits
-
-BACKENDS = ("sim", "canopen")
 
 
 @dataclass(slots=True)
@@ -136,25 +136,6 @@ class SequencedDrive(Drive):
     @property
     def safe_stop_reason(self) -> str:
         return self._seq.safe_stop_reason
-
-
-def make_drive(backend: str, config: Mapping[str, Any]) -> Drive:
-    """Build a backend: 'sim' (evrr_drivers.sim.backend.SimDrive) or 'canopen'
-    (evrr_drivers.canopen_backend.backend.CanopenDrive, imported only when asked for so a
-    missing python-can never breaks the sim). Unknown -> DriveConfigError listing the allowed."""
-    if backend == "sim":
-        from .sim.backend import SimDrive
-
-        return SimDrive(config)
-    if backend == "canopen":
-        try:
-            from .canopen_backend.backend import CanopenDrive
-        except ImportError as exc:
-            raise DriveConfigError("backend", backend,
-                                   f"an installed backend (canopen backend unavailable: {exc})"
-                                   ) from exc
-        return CanopenDrive(config)
-    raise DriveConfigError("backend", backend, "one of " + ", ".join(BACKENDS))
 
 
 __all__ = [

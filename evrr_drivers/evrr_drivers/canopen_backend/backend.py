@@ -16,14 +16,17 @@ While open, the loop thread itself reads the bus (python-can's notifier thread i
 one thread hand-over less per frame, so the reply is seen sooner and with less jitter. Other
 frames (EMCY, heartbeat, SDO answers) are passed on to the canopen library from there, so SDO
 calls from another thread work while the loop runs; the notifier is back for close().
+
+This module knows nothing of what is behind the bus. The emulated Elmo (canopen.emulate) is
+assembled by the backend factory (evrr_drivers.backends), which hands CanopenDrive only
+callables: open_bus (the master's end of a private bus), on_release, fault_detail, sim_truth.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -116,25 +119,43 @@ def _channel_value(interface: str, channel: str) -> str | int:
     return int(channel) if interface != "virtual" and channel.isdigit() else channel
 
 
-def _sim_keys() -> tuple[str, ...]:
-    from ..sim.backend import sim_config_keys
-
-    return sim_config_keys()
-
-
 class CanopenDrive(SequencedDrive):
-    """The canopen backend. config: 'canopen.*' parameters (see config.CANOPEN_PARAM_SPECS;
-    flat dotted keys or a nested 'canopen' section), 'control_period' [s], and, for
-    canopen.emulate = true, the sim backend's settings for the emulated drive (SimElmoConfig
-    keys, 'platform'/model objects). Validated at construction (DriveConfigError naming the
-    key). bus: an already-open python-can bus to use instead of opening one (tests)."""
+    """The canopen backend. config: a CanopenConfig, or the mapping it is read from:
+    'canopen.*' parameters (see config.CANOPEN_PARAM_SPECS; flat dotted keys or a nested
+    'canopen' section), 'control_period' [s], 'max_current_a', 'lockstep_reply_timeout_s',
+    'peak_current'. Validated at construction (DriveConfigError naming the key).
+
+    Where the bus comes from: bus, an already-open python-can bus the caller keeps (tests);
+    else open_bus(), called by every open() (the drive shuts that bus down when it lets go);
+    else can.Bus(canopen.interface, canopen.channel, canopen.bitrate). on_release() is called
+    after the drive let go of its bus (close(), a failed open()). fault_detail() is the
+    device's own words for a fault, added to the fault text; sim_truth(stamp_ns) the ground
+    truth of a simulated device. The factory passes these for the emulated drive."""
 
     backend_name = "canopen"
 
-    def __init__(self, config: Mapping[str, Any] | None = None, *,
-                 bus: can.BusABC | None = None) -> None:
-        self.config, self._device_config = CanopenConfig.from_mapping(config or {}, _sim_keys())
+    def __init__(self, config: CanopenConfig | Mapping[str, Any] | None = None, *,
+                 bus: can.BusABC | None = None,
+                 open_bus: Callable[[], can.BusABC] | None = None,
+                 on_release: Callable[[], None] | None = None,
+                 fault_detail: Callable[[], str] | None = None,
+                 sim_truth: Callable[[int | None], SimTruth | None] | None = None) -> None:
+        if isinstance(config, CanopenConfig):
+            self.config = config
+        else:
+            self.config = CanopenConfig.from_mapping(config or {})[0]
+        if self.config.emulate and bus is None and open_bus is None:
+            # Hosting the emulated drive is the factory's job; alone this would open a CAN
+            # adapter while the configuration says there is none.
+            raise DriveConfigError(
+                "canopen.emulate", True,
+                "false for a CanopenDrive made directly (the emulated drive is assembled by "
+                "evrr_drivers.backends.make_drive('canopen', ...), which passes its bus)")
         self._given_bus = bus
+        self._open_bus_hook = open_bus
+        self._on_release = on_release
+        self._fault_detail = fault_detail
+        self._sim_truth = sim_truth
         self._units: ElmoUnits | None = None
         self.stats = PdoStats()
         self.identity: dict[str, int] = {}
@@ -144,8 +165,6 @@ class CanopenDrive(SequencedDrive):
         self._bus: can.BusABC | None = None
         self._network: canopen.Network | None = None
         self._node: canopen.RemoteNode | None = None
-        self._emulator_drive: Any = None  # SimDrive hosting the emulated device
-        self.emulated_slave: Any = None
         self._slots: list[_TpdoSlot] = []
         self._slot_by_cob: dict[int, _TpdoSlot] = {}
         self._pumping = False  # True while exchange() reads the bus (no notifier thread)
@@ -157,9 +176,6 @@ class CanopenDrive(SequencedDrive):
         self._last_emcy: EmcyError | None = None
         self._feedback_values = (0, 0, 0, 0, 0)  # statusword, current, error, position, velocity
         self.last_complete = False  # the last exchange got all its TPDOs before the deadline
-        self._match_loop_scheduling = self.config.emulate
-        if self.config.emulate:
-            self._check_emulated_config()
 
     # ----------------------------------------------------------------------------- properties
     @property
@@ -195,20 +211,13 @@ class CanopenDrive(SequencedDrive):
             raise
         self._opened = True
 
-    def _check_emulated_config(self) -> None:
-        from ..sim.backend import SimDrive
-
-        SimDrive(self._device_config)  # validates the emulated drive's settings now
-
     def _open_bus(self) -> None:
         cfg = self.config
         interface, channel = cfg.interface, cfg.channel
-        if cfg.emulate:
-            interface = "virtual"
-            channel = f"evrr-emulated-{os.getpid()}-{id(self):x}"
-            self._start_emulator(channel)
         if self._given_bus is not None:
             self._bus = self._given_bus
+        elif self._open_bus_hook is not None:
+            self._bus = self._open_bus_hook()
         else:
             try:
                 self._bus = can.Bus(interface=interface,
@@ -227,16 +236,6 @@ class CanopenDrive(SequencedDrive):
         self._node.emcy.add_callback(self._on_emcy)
         self._network.NOTIFIER_CYCLE = 0.05  # bounds how long close() waits for the rx thread
         self._network.connect()
-
-    def _start_emulator(self, channel: str) -> None:
-        from ..sim.backend import SimDrive
-        from .emulated_slave import EmulatedElmoSlave
-
-        sim = SimDrive(self._device_config)
-        sim.open()
-        self._emulator_drive = sim
-        self.emulated_slave = EmulatedElmoSlave(sim.device, node_id=self.config.node_id,
-                                                interface="virtual", channel=channel).start()
 
     # -- SDO helpers ---------------------------------------------------------------------------
     def _what(self, index: int, subindex: int) -> str:
@@ -351,9 +350,9 @@ class CanopenDrive(SequencedDrive):
                     "a power of two of counts per motor revolution (2**8 .. 2**30)")
             bits = per_rev.bit_length() - 1
         units = ElmoUnits.from_rated_current_ma(rated_ma, bits)
-        peak = self._device_config.get("peak_current")
-        if isinstance(peak, int | float) and not isinstance(peak, bool):
-            units.check_representable("peak_current", float(peak))
+        peak = self.config.peak_current_a
+        if peak is not None:
+            units.check_representable("peak_current", peak)
         return units
 
     def _write_max_current(self) -> None:
@@ -583,8 +582,6 @@ class CanopenDrive(SequencedDrive):
     def exchange(self, iq_target: float) -> DriveFeedback:
         t_start = time.perf_counter()
         self._check_operational()
-        if self._match_loop_scheduling:
-            self._give_emulator_loop_scheduling()
         seq = self._seq
         controlword = seq.next_controlword()
         target = self._units.amps_to_permille(seq.gate_target(iq_target))  # type: ignore[union-attr]
@@ -601,17 +598,6 @@ class CanopenDrive(SequencedDrive):
         feedback = self._cycle(int(controlword) & 0xFFFF, target, t_start)
         self._seq.observe(feedback.statusword, feedback.state)
         return feedback
-
-    def _give_emulator_loop_scheduling(self) -> None:
-        """First exchange in emulation: a real-time loop thread (SCHED_FIFO/RR) would starve
-        the emulated drive's thread on a busy host, which real hardware never is. Once."""
-        self._match_loop_scheduling = False
-        slave = self.emulated_slave
-        if slave is None or not hasattr(os, "sched_getscheduler"):
-            return
-        policy = os.sched_getscheduler(0)  # the calling thread (Linux)
-        if policy in (os.SCHED_FIFO, os.SCHED_RR):
-            slave.match_scheduling(policy, os.sched_getparam(0).sched_priority)
 
     def _check_operational(self) -> None:
         if not self._operational:
@@ -692,10 +678,9 @@ class CanopenDrive(SequencedDrive):
     def _fault_text(self, error_code: int) -> str:
         desc = EmcyError(error_code, 0, b"", 0.0).get_desc()
         text = f"drive fault 0x{error_code:04X}" + (f" ({desc})" if desc else "")
-        if self._emulator_drive is not None and self._emulator_drive.device is not None:
-            detail = self._emulator_drive.device.fault_text
-            if detail:
-                text += f": {detail}"
+        detail = self._fault_detail() if self._fault_detail is not None else ""
+        if detail:
+            text += f": {detail}"
         return text
 
     def drain(self, timeout: float = 0.05) -> int:
@@ -754,18 +739,13 @@ class CanopenDrive(SequencedDrive):
         self._network = None
         self._node = None
         self._bus = None
-        if self.emulated_slave is not None:
-            self.emulated_slave.stop()
-            self.emulated_slave = None
-        if self._emulator_drive is not None:
-            self._emulator_drive.close()
+        if self._on_release is not None:
+            self._on_release()
 
     def sim_truth(self, stamp_ns: int | None = None) -> SimTruth | None:
-        """Ground truth of the emulated drive's plant (canopen.emulate); None on hardware."""
-        sim = self._emulator_drive
-        if sim is None or sim.device is None:
-            return None
-        return sim.sim_truth(stamp_ns)
+        """Ground truth of a simulated device behind the bus (the sim_truth source given, the
+        emulated drive's plant); None on hardware."""
+        return self._sim_truth(stamp_ns) if self._sim_truth is not None else None
 
     def __repr__(self) -> str:
         cfg = self.config

@@ -7,7 +7,6 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-import can
 from evrr_msgs_py.params import ParameterConfigError, ParamSpec
 
 from ..units import DriveConfigError
@@ -17,14 +16,28 @@ PERIOD_KEY = "control_period"  # s; the same key as the sim backend's (SimElmoCo
 # A; the master's current limit (driver_node iq_limit_a), written to the drive as 0x6073
 MAX_CURRENT_KEY = "max_current_a"
 LOCKSTEP_REPLY_KEY = "lockstep_reply_timeout_s"
+# A; the motor's peak current (the sim backend's key too): open() checks the drive's per-mille
+# can express it
+PEAK_CURRENT_KEY = "peak_current"
 
-# udp_multicast is left out on purpose: it puts CAN frames on the LAN as IP multicast.
-ALLOWED_INTERFACES = tuple(sorted(set(can.interfaces.VALID_INTERFACES) - {"udp_multicast"}))
+
+def _allowed_interfaces() -> tuple[str, ...]:
+    """python-can's interfaces; udp_multicast left out on purpose (it puts CAN frames on the LAN
+    as IP multicast). Without python-can (a sim-only install) the parameter takes any name and
+    the canopen backend, when asked for, says what is missing."""
+    try:
+        import can
+    except ImportError:
+        return ()
+    return tuple(sorted(set(can.interfaces.VALID_INTERFACES) - {"udp_multicast"}))
+
+
+ALLOWED_INTERFACES = _allowed_interfaces()
 
 CANOPEN_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec("canopen.interface", "socketcan",
               "python-can interface of the CAN adapter (socketcan, pcan, kvaser, virtual, ...)",
-              choices=ALLOWED_INTERFACES),
+              choices=ALLOWED_INTERFACES or None),
     ParamSpec("canopen.channel", "can0",
               "python-can channel (socketcan: can0; pcan: PCAN_USBBUS1; virtual: any name)"),
     ParamSpec("canopen.bitrate", 1_000_000, "CAN bit rate", "bit/s", min=10_000, max=1_000_000),
@@ -68,6 +81,7 @@ class CanopenConfig:
     # > 0: wait this long for a SYNC's TPDOs instead of reply_fraction of the period (the
     # driver's lockstep clock, emulated slave only)
     lockstep_reply_timeout_s: float = 0.0
+    peak_current_a: float | None = None  # None: not given (nothing to check in open())
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -96,9 +110,11 @@ class CanopenConfig:
     @classmethod
     def from_mapping(cls, config: Mapping[str, Any],
                      other_keys: Iterable[str] = ()) -> tuple[CanopenConfig, dict[str, Any]]:
-        """Split a driver config into the 'canopen.*' settings (plus 'control_period') and the
-        rest, which must be among other_keys (the emulated device's settings); anything else
-        is a DriveConfigError naming the key (a typo must not pass)."""
+        """Split a driver config into the 'canopen.*' settings (plus 'control_period',
+        'max_current_a', 'lockstep_reply_timeout_s', 'peak_current') and the rest, which must
+        be among other_keys (the emulated device's settings); anything else is a
+        DriveConfigError naming the key (a typo must not pass). 'control_period' and
+        'peak_current' are in both: the emulated drive uses them too."""
         if not isinstance(config, Mapping):
             raise DriveConfigError("config", config, "a mapping of canopen drive settings")
         allowed_rest = set(other_keys)
@@ -108,7 +124,7 @@ class CanopenConfig:
             if key == "canopen" and isinstance(value, Mapping):  # a nested section
                 items.update({PREFIX + str(k): v for k, v in value.items()})
             elif key.startswith(PREFIX) or key in (PERIOD_KEY, MAX_CURRENT_KEY,
-                                                   LOCKSTEP_REPLY_KEY):
+                                                   LOCKSTEP_REPLY_KEY, PEAK_CURRENT_KEY):
                 items[key] = value
             elif key in allowed_rest:
                 rest[key] = value
@@ -127,6 +143,12 @@ class CanopenConfig:
                 values["max_current_a"] = value
             elif name == LOCKSTEP_REPLY_KEY:
                 values["lockstep_reply_timeout_s"] = float(value)
+            elif name == PEAK_CURRENT_KEY:
+                rest[name] = value  # the emulated drive's own setting as well
+                # Checked in open() when a number; anything else is the emulated drive's to
+                # refuse (SimElmoConfig).
+                if isinstance(value, int | float) and not isinstance(value, bool):
+                    values["peak_current_a"] = float(value)
             elif name not in _BY_NAME:
                 raise DriveConfigError(name, value, "a declared parameter: " + ", ".join(_BY_NAME))
             else:
