@@ -5,6 +5,10 @@
 # tests/test_driver_node.py). SI units unless the name says otherwise.
 driver_node:
   ros__parameters:
+    # Lifecycle (a managed node): where the node goes by itself at start. unconfigured: wait for
+    # configure on /driver_node/change_state; inactive: configured, loop running, commands refused;
+    # active: commands taken (the drive still powers only on an explicit enable).
+    autostart: active               # unconfigured | inactive | active
     backend: sim                    # sim | canopen
     control_rate_hz: 1000           # [100, 2000] Hz; the drive's and the plant's period
     watchdog_ms: 5.0                # [1, 100] ms without a fresh command (stream started, drive enabled) -> zero current, then quick stop

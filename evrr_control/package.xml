@@ -12,11 +12,15 @@
   <depend>sensor_msgs</depend>
   <depend>geometry_msgs</depend>
   <depend>diagnostic_msgs</depend>
+  <depend>std_srvs</depend>
   <depend>evrr_msgs_py</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- MuJoCo (sim_mujoco: the independent physics engine, physics_crosscheck) comes from pip
+       (ros2_ws/requirements.lock), not apt: rosdep's pip key. -->
+  <exec_depend>python3-mujoco-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -11,6 +11,8 @@
   <depend>std_msgs</depend>
   <depend>sensor_msgs</depend>
   <depend>diagnostic_msgs</depend>
+  <depend>std_srvs</depend>
+  <depend>lifecycle_msgs</depend>
   <depend>evrr_msgs_py</depend>
   <depend>evrr_control</depend>
   <exec_depend>python3-numpy</exec_depend>

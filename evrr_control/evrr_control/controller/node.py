@@ -38,7 +38,7 @@ from evrr_msgs_py.drive import (
     DriveStatus,
     MotorState,
 )
-from evrr_msgs_py.jump import JumpCommand, JumpPhase, PhaseTransition
+from evrr_msgs_py.jump import JumpCommand, JumpCommandKind, JumpPhase, PhaseTransition
 from evrr_msgs_py.lockstep import PermitPublisher
 from evrr_msgs_py.node_help import ParamSection, help_requested, print_node_help, summary_of
 from evrr_msgs_py.params import declare_parameters
@@ -56,13 +56,14 @@ from evrr_msgs_py.topics import (
     stream_qos,
 )
 from rclpy.duration import Duration
+from std_srvs.srv import Trigger
 
 from evrr_msgs_py import qos
 
 from ..platform_params import model_help_section
 from ..recording.recorder import CdrTemplate, serialize_for_bag
 from .config import CONTROLLER_PARAM_SPECS, NODE_NAME, PROCESS_PARAM_SPECS
-from .core import StepOutput, make_cycle_hook
+from .core import CommandResult, StepOutput, make_cycle_hook
 from .factory import ALL_PARAM_SPECS, build_state_machine
 
 # Lockstep: how long a drive request may take to reach every reader before the answer goes out.
@@ -117,6 +118,8 @@ class JumpControllerNode(EvrrNode):
                             qos.late_joining(qos.STATE_INTAKE) if self.lockstep
                             else qos.STATE_INTAKE)
         self._subscribe(JUMP_COMMAND, self._on_jump_command)
+        for kind in JumpCommandKind:  # the same commands with an answer
+            self.create_service(Trigger, f"~/{kind.value}", self._command_service(kind))
         # The driver has its own (faster) command watchdog; this one catches a dead state stream.
         self.create_timer(max(0.002, cfg.stale_state_s / 2.0), self._watchdog)
 
@@ -209,23 +212,38 @@ class JumpControllerNode(EvrrNode):
             self.get_logger().error(f"malformed drive status ignored: {exc}")
 
     def _on_jump_command(self, msg) -> None:
-        log = self.get_logger()
         try:
             command = JumpCommand.from_msg(msg)
         except ContractError as exc:
-            log.warning(f"rejected jump command: {exc}")
+            self.get_logger().warning(f"rejected jump command: {exc}")
             return
-        result = self.machine.handle_command(command.kind)
+        self._execute(command.kind)
+
+    def _execute(self, kind: JumpCommandKind) -> CommandResult:
+        """One jump command, from the topic or a service: the result says accepted or why not."""
+        log = self.get_logger()
+        result = self.machine.handle_command(kind)
         if result.accepted:
-            log.info(f"jump command '{command.kind.value}' accepted: {result.reason}")
+            log.info(f"jump command '{kind.value}' accepted: {result.reason}")
         else:
-            log.warning(f"rejected jump command '{command.kind.value}': {result.reason}")
+            log.warning(f"rejected jump command '{kind.value}': {result.reason}")
         # The request before the transition: whoever waits for the transition (an operator
         # holding the lockstep clock) finds the request at the driver already.
         if result.drive_request is not None:
             self._request(result.drive_request)
         if result.transition is not None:
             self._publish_transition(result.transition)
+        return result
+
+    def _command_service(self, kind: JumpCommandKind):
+        """~/position, ~/start, ~/abort, ~/reset (std_srvs/Trigger): success = accepted, the
+        message = the reason (what was done, or why it was refused)."""
+        def serve(request, response):
+            result = self._execute(kind)
+            response.success = result.accepted
+            response.message = result.reason
+            return response
+        return serve
 
     def _watchdog(self) -> None:
         out = self.machine.check_stale(self._stale_clock() - self._last_rx)

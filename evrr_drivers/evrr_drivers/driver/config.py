@@ -3,7 +3,6 @@ values) and the mapping each backend is built from."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -42,7 +41,15 @@ class BoundedParamSpec(ParamSpec):
         return f"[{lo}, {self.bound}]" + (f" {self.unit}" if self.unit else "")
 
 
+AUTOSTART_PARAM = "autostart"
+AUTOSTART_CHOICES = ("unconfigured", "inactive", "active")
+
 DRIVER_PARAM_SPECS: list[ParamSpec] = [
+    ParamSpec(AUTOSTART_PARAM, "active",
+              "lifecycle state the node takes by itself at start (a spawner's job): "
+              "unconfigured (a lifecycle manager configures it), inactive (configured: loop "
+              "running, commands refused), active (commands taken; a configure failure then "
+              "exits 2)", choices=AUTOSTART_CHOICES),
     ParamSpec("backend", "sim", "drive backend", choices=BACKENDS),
     ParamSpec("control_rate_hz", 1000, "control loop rate (the plant and drive period)", "Hz",
               min=100, max=2000),
@@ -130,9 +137,8 @@ SIM_PARAM_SPECS: list[ParamSpec] = [
               "(no delay)"),
 ]
 
-# Read at start-up only, hence read-only: `ros2 param set` is refused instead of ignored.
-DRIVER_PARAM_SPECS = [dataclasses.replace(p, read_only=True) for p in DRIVER_PARAM_SPECS]
-SIM_PARAM_SPECS = [dataclasses.replace(p, read_only=True) for p in SIM_PARAM_SPECS]
+# Read at configure: `ros2 param set` is taken while unconfigured and refused once the drive
+# is open (DriverNode._refuse_while_configured), never silently ignored.
 NODE_PARAM_SPECS: list[ParamSpec] = (
     DRIVER_PARAM_SPECS + SIM_PARAM_SPECS + list(CANOPEN_PARAM_SPECS)
 )

@@ -100,7 +100,10 @@ class DriverCycle:
         log: Log | None = None,
         cycle_hook: CycleHook | None = None,
         epoch_offset_ns: int | None = None,
+        commanding: bool = True,
     ) -> None:
+        """commanding: whether commands and drive requests are taken from the first cycle
+        (the node starts inactive, False, and sets it on activate)."""
         self.drive = drive
         self.config = config
         self.command_stats = CommandStats()
@@ -137,6 +140,9 @@ class DriverCycle:
         self.status_changes = 0
         self.cycles = 0
         self.last_stamp_ns = 0
+        # Lifecycle: commands and drive requests are taken only while active (set_commanding).
+        self.commanding = commanding
+        self._commanding_wanted = commanding
         self._pending_drive_stop = ""
         self._requested_stop = ""  # set by request_safe_stop, acted on by the next step
         self._status_key: tuple | None = None
@@ -174,6 +180,12 @@ class DriverCycle:
     def submit_request(self, kind: DriveRequestKind) -> None:
         self.requests.append(kind)
 
+    def set_commanding(self, on: bool) -> None:
+        """Lifecycle active (True) or inactive (False), taken by the next step. Off: zero
+        current from that cycle on and the drive disabled; requests and commands not taken.
+        From any thread (one attribute store)."""
+        self._commanding_wanted = on
+
     def set_cycle_hook(self, hook: CycleHook | None) -> None:
         """Switch the command source at the next cycle (call from the loop thread, or before
         the loop starts)."""
@@ -188,9 +200,15 @@ class DriverCycle:
             # Zero current went out last cycle; now the quick stop.
             self.drive.safe_stop(self._pending_drive_stop)
             self._pending_drive_stop = ""
-        while self.requests:
-            self._apply_request(self.requests.popleft())
-        iq = self._command_for_this_cycle(deadline_ns)
+        if self._commanding_wanted is not self.commanding:
+            self._switch_commanding(self._commanding_wanted)
+        if self.commanding:
+            while self.requests:
+                self._apply_request(self.requests.popleft())
+            iq = self._command_for_this_cycle(deadline_ns)
+        else:
+            self.selector.take()  # dropped: not commanding
+            iq = 0.0
         fb = self.drive.exchange(iq)
         self.cycles += 1
         # The drive status of this cycle goes out before its state: a separate-process
@@ -205,8 +223,21 @@ class DriverCycle:
             truth = self._sim_truth_values()
             if truth is not None:
                 self._publish_truth(self._truth_cdr(stamp_ns, truth[1]))
-        if self.cycle_hook is not None:
+        if self.cycle_hook is not None and self.commanding:
             self._step_hook(stamp_ns, fb)
+
+    def _switch_commanding(self, on: bool) -> None:
+        self.commanding = on
+        if on:
+            self.selector.discard_pending()  # never apply a command sent while inactive
+            return
+        self.requests.clear()
+        self.selector.zero()
+        self.watchdog.stand_down()
+        self._pending_drive_stop = ""
+        self.drive.request(DriveRequestKind.DISABLE)
+        self._log("info", "not commanding (inactive): zero current from this cycle, drive "
+                          "request 'disable'")
 
     def _command_for_this_cycle(self, deadline_ns: int) -> float:
         sel = self.selector

@@ -47,6 +47,7 @@ from evrr_msgs_py.drive import (
     ContractError,
     CurrentCommand,
     DriveRequest,
+    DriveRequestKind,
     DriveState,
 )
 from evrr_msgs_py.lockstep import LockstepPermit
@@ -59,8 +60,12 @@ from evrr_msgs_py.runtime import (
     EvrrNode,
     run_node,
 )
+from rcl_interfaces.msg import SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.duration import Duration
+from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
+from std_srvs.srv import SetBool, Trigger
 
 from evrr_msgs_py import qos, topics
 
@@ -70,6 +75,7 @@ from ..loop_stats import LoopStats
 from ..rt_loop import PeriodicLoop
 from .config import (
     ALL_PARAM_SPECS,
+    AUTOSTART_PARAM,
     NO_AFFINITY,
     NODE_NAME,
     NODE_PARAM_SPECS,
@@ -97,32 +103,178 @@ def _normalise_affinity_override(node: EvrrNode) -> None:
         overrides["cpu_affinity"] = Parameter("cpu_affinity", value=list(NO_AFFINITY))
 
 
-class DriverNode(EvrrNode):
-    """The driver node; construction either finishes with the loop running or raises with
-    nothing left behind (drive closed, node destroyed)."""
+class DriverNode(LifecycleNodeMixin, EvrrNode):
+    """The driver as a managed (lifecycle) node, as ros2_control's hardware components are:
+
+    - unconfigured: parameters declared (and settable); no drive, no loop, nothing published
+      but the lifecycle and parameter services and ~/transition_event.
+    - configure: the parameters validated, the backend built and opened (the CANopen set-up
+      done and read back), the publishers made and the 1 kHz loop started. A failure logs the
+      reason, keeps it in `last_error`, closes what was opened and stays unconfigured.
+    - inactive: the loop runs and publishes motor_state, drive_status, diagnostics (and
+      sim_truth); commands are not taken (zero current) and the drive cannot be enabled.
+    - activate: commands and drive requests are taken; the drive still powers only on an
+      explicit enable (~/enable service or /evrr/drive_request).
+    - deactivate: a safe stop from the next cycle on: zero current, drive disabled.
+    - cleanup: the loop stopped, the drive closed (disabled), every publisher destroyed.
+    - shutdown (from any state) and errors: as cleanup.
+    Parameter 'autostart' (unconfigured | inactive | active) is where the node goes by
+    itself at start; a configure failure then ends the process with exit 2, as before."""
 
     def __init__(self, cycle_hook: CycleHook | None = None,
                  bind_cycle: Callable[[DriverCycle], None] | None = None,
                  **node_kwargs: Any) -> None:
-        """bind_cycle(cycle), when given, is called with the DriverCycle before its loop
+        """bind_cycle(cycle), when given, is called with each new DriverCycle before its loop
         starts (the composed controller reads the drive status and hands its drive requests
         to the cycle directly)."""
-        super().__init__(NODE_NAME, **node_kwargs)
+        EvrrNode.__init__(self, NODE_NAME, **node_kwargs)
+        LifecycleNodeMixin.__init__(self, enable_communication_interface=True)
+        self._cycle_hook = cycle_hook
+        self._bind_cycle = bind_cycle
         self.drive: Drive | None = None
         self.loop: PeriodicLoop | LockstepLoop | None = None
         self.cycle: DriverCycle | None = None
         self.gate: LockstepGate | None = None
+        self.last_error = ""
+        self._entities: list[Any] = []  # made at configure, destroyed at cleanup
         try:
-            self._start(cycle_hook, bind_cycle)
+            _normalise_affinity_override(self)
+            self.values = declare_parameters(self, ALL_PARAM_SPECS)
+            self.add_on_set_parameters_callback(self._refuse_while_configured)
+            self.create_service(SetBool, "~/enable", self._srv_enable)
+            self.create_service(Trigger, "~/fault_reset", self._srv_fault_reset)
+            self._autostart(str(self.values[AUTOSTART_PARAM]))
         except BaseException:
             self._teardown()
             self.destroy_node()
             raise
 
-    def _start(self, cycle_hook: CycleHook | None,
-               bind_cycle: Callable[[DriverCycle], None] | None) -> None:
-        _normalise_affinity_override(self)
-        values = declare_parameters(self, ALL_PARAM_SPECS)
+    # -- lifecycle ----------------------------------------------------------------------------
+    def _autostart(self, target: str) -> None:
+        """Take the node to `target` by the same transitions the services run."""
+        if target == "unconfigured":
+            self.get_logger().info("unconfigured: waiting for 'configure' on "
+                                   f"{self.get_fully_qualified_name()}/change_state")
+            return
+        if self.trigger_configure() is not TransitionCallbackReturn.SUCCESS:
+            raise ConfigurationError(self.last_error or f"node '{NODE_NAME}': configure failed")
+        if target == "active" and self.trigger_activate() is not TransitionCallbackReturn.SUCCESS:
+            raise ConfigurationError(self.last_error or f"node '{NODE_NAME}': activate failed")
+
+    def _LifecycleNodeMixin__on_change_state(self, request: Any, response: Any) -> Any:
+        """~/change_state. rclpy (jazzy) raises out of the service callback on a transition
+        the current state does not offer, which ends the process's spin; rclcpp answers
+        success = false and nothing moves. So do we."""
+        try:
+            return LifecycleNodeMixin._LifecycleNodeMixin__on_change_state(self, request, response)
+        except RCLError as exc:
+            what = request.transition.label or f"id {request.transition.id}"
+            self.get_logger().warning(f"transition {what} refused: not offered in state "
+                                      f"'{self.lifecycle_state()}' ({exc})")
+            response.success = False
+            return response
+
+    def lifecycle_state(self) -> str:
+        """'unconfigured' | 'inactive' | 'active' | 'finalized' | a transition state."""
+        return self._state_machine.current_state[1]
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.last_error = ""
+        try:
+            self._configure()
+        except (ParameterConfigError, ConfigurationError) as exc:
+            self.last_error = str(exc)
+            self.get_logger().error(f"configure failed, unconfigured: {exc}")
+            self._teardown()
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.cycle.set_commanding(True)
+        self.get_logger().info("active: commands and drive requests taken; the drive stays "
+                               "disabled until an 'enable'")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        # Taken by the next cycle: zero current there, then the drive disabled.
+        self.cycle.set_commanding(False)
+        self.get_logger().info("inactive: zero current from the next cycle, drive disabled; "
+                               "commands not taken")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._teardown()
+        self.get_logger().info("unconfigured: loop stopped, drive closed")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.get_logger().error("lifecycle error: safe stop, drive closed, unconfigured")
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _refuse_while_configured(self, params: list[Parameter]) -> SetParametersResult:
+        """Every parameter is read at configure: a change is taken only while unconfigured
+        (refused, not silently ignored, once the drive is open)."""
+        if self.lifecycle_state() == "unconfigured":
+            return SetParametersResult(successful=True)
+        names = ", ".join(p.name for p in params)
+        return SetParametersResult(
+            successful=False,
+            reason=f"{names}: read at configure; the node is {self.lifecycle_state()} "
+                   "(deactivate and cleanup first, then configure again)")
+
+    # -- services -----------------------------------------------------------------------------
+    def _refusal(self) -> str:
+        state = self.lifecycle_state()
+        if state != "active":
+            return (f"refused: {NODE_NAME} is {state}; drive requests are taken when active "
+                    "(lifecycle: configure, activate)")
+        return ""
+
+    def _srv_enable(self, request: Any, response: Any) -> Any:
+        kind = DriveRequestKind.ENABLE if request.data else DriveRequestKind.DISABLE
+        refusal = self._refusal() if request.data else ""
+        if not refusal and self.lifecycle_state() not in ("inactive", "active"):
+            refusal = f"refused: {NODE_NAME} is {self.lifecycle_state()} (no drive open)"
+        response.success = not refusal
+        if refusal:
+            response.message = refusal
+            return response
+        self.cycle.submit_request(kind)
+        response.message = (f"accepted: '{kind.value}' handed to the drive at the next cycle "
+                            "(its state follows on /evrr/drive_status)")
+        return response
+
+    def _srv_fault_reset(self, request: Any, response: Any) -> Any:
+        refusal = self._refusal()
+        response.success = not refusal
+        if refusal:
+            response.message = refusal
+            return response
+        self.cycle.submit_request(DriveRequestKind.FAULT_RESET)
+        response.message = ("accepted: 'fault_reset' handed to the drive at the next cycle "
+                            "(clears a safe stop; the drive then needs an 'enable')")
+        return response
+
+    # -- configure ----------------------------------------------------------------------------
+    def _entities_now(self) -> list[Any]:
+        return [*self.publishers, *self.subscriptions, *self.timers]
+
+    def _configure(self) -> None:
+        before = {id(e) for e in self._entities_now()}
+        try:
+            self._open_and_start()
+        finally:
+            # What configure made (even partly): cleanup destroys exactly these.
+            self._entities = [e for e in self._entities_now() if id(e) not in before]
+
+    def _open_and_start(self) -> None:
+        cycle_hook, bind_cycle = self._cycle_hook, self._bind_cycle
+        values = {s.name: self.get_parameter(s.name).value for s in ALL_PARAM_SPECS}
         self.values = values
         config = DriverConfig.from_values(values)
         self.config = config
@@ -179,6 +331,7 @@ class DriverNode(EvrrNode):
             log=self._log,
             cycle_hook=cycle_hook,
             epoch_offset_ns=0 if config.lockstep else None,  # lockstep: stamps are sim time
+            commanding=False,  # inactive until on_activate
         )
         if bind_cycle is not None:
             bind_cycle(self.cycle)
@@ -318,6 +471,10 @@ class DriverNode(EvrrNode):
         except ContractError as exc:
             self.get_logger().warning(str(exc))
             return
+        if request.kind is not DriveRequestKind.DISABLE and self._refusal():
+            self.get_logger().warning(f"drive request '{request.kind.value}' ignored: "
+                                      f"{self._refusal()}", throttle_duration_sec=1.0)
+            return
         self.cycle.submit_request(request.kind)
 
     def _check_single_driver(self) -> None:
@@ -369,15 +526,31 @@ class DriverNode(EvrrNode):
 
     # -- shutdown ---------------------------------------------------------------------------
     def _teardown(self) -> None:
+        """Back to unconfigured from anywhere: loop stopped, drive closed (its closed state
+        published), what configure made destroyed. Safe to call twice."""
         if self.loop is not None:
             self.loop.stop()
             self.loop = None
-        if self.drive is not None:
-            drive, self.drive = self.drive, None
-            try:
-                drive.close()
-            finally:
-                self._report_closed(drive)
+        try:
+            if self.drive is not None:
+                drive, self.drive = self.drive, None
+                try:
+                    drive.close()
+                finally:
+                    self._report_closed(drive)
+        finally:
+            self._destroy_configured()
+
+    def _destroy_configured(self) -> None:
+        entities, self._entities = self._entities, []
+        for entity in entities:  # the loop is stopped: nothing publishes on these any more
+            if entity in self.publishers:
+                self.destroy_publisher(entity)
+            elif entity in self.subscriptions:
+                self.destroy_subscription(entity)
+            elif entity in self.timers:
+                self.destroy_timer(entity)
+        self.gate = None  # (the last cycle stays readable: its counters, its last status)
 
     def _report_closed(self, drive: Drive) -> None:
         """The state close() left the drive in: logged, and published as the last drive
@@ -399,6 +572,13 @@ class DriverNode(EvrrNode):
             self.get_logger().warning(f"final drive status not published: {exc}")
 
     def close(self) -> None:
+        """At process exit: the lifecycle shutdown transition (logged on ~/transition_event)
+        when the node is in a primary state, else the same teardown directly."""
+        if self.lifecycle_state() in ("unconfigured", "inactive", "active"):
+            try:
+                self.trigger_shutdown()
+            except Exception as exc:  # rclpy already shut down: tear down without it
+                self.get_logger().warning(f"lifecycle shutdown transition failed: {exc}")
         self._teardown()
 
 

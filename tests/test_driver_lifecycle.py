@@ -1,0 +1,207 @@
+"""driver_node as a managed node, through its real lifecycle services (lifecycle_msgs) and its
+std_srvs services, as a process: every transition and what the node publishes in each state, a
+configure that fails and is retried after a parameter change, a transition from the wrong
+state refused, deactivate mid-burst stopping the current within one cycle (on the lockstep
+clock, held by the test: the moment is exact whatever the machine's load), cleanup then
+configure reopening the backend."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from evrr_drivers.lifecycle_client import LifecycleClient
+from evrr_msgs_py.drive import DriveState
+from evrr_msgs_py.lockstep import PermitPublisher
+from lifecycle_msgs.msg import TransitionEvent
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from std_srvs.srv import SetBool, Trigger
+
+from evrr_msgs_py import topics
+from tests.support.ros_processes import VENV_BIN, NodeProcess, TopicProbe, ros_env, wait_until
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config"
+DRIVER = "/driver_node"
+PERIOD_NS = 1_000_000
+ENABLED = DriveState.OPERATION_ENABLED
+
+
+def _driver(tmp_path: Path, domain: int, *params: str, exe: str = "driver_node",
+            files: tuple[str, ...] = ("driver.yaml",)) -> NodeProcess:
+    args = ["--params-file", str(CONFIG / "platform_1dof.yaml")]
+    for f in files:
+        args += ["--params-file", str(CONFIG / f)]
+    for p in params:
+        args += ["-p", p]
+    return NodeProcess([str(VENV_BIN / exe), "--ros-args", *args], domain_id=None,
+                       env=ros_env(domain), log_path=tmp_path / f"{exe}.log").start()
+
+
+def _call(node, srv, name: str, request, timeout: float = 10.0):
+    client = node.create_client(srv, name)
+    assert client.wait_for_service(timeout_sec=timeout), f"{name} not available"
+    future = client.call_async(request)
+    assert wait_until(future.done, timeout), f"{name}: no answer"
+    return future.result()
+
+
+def _set_parameter(node, name: str, value: bool):
+    request = SetParameters.Request(parameters=[ParameterMsg(
+        name=name, value=ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value))])
+    return _call(node, SetParameters, f"{DRIVER}/set_parameters", request).results[0]
+
+
+def _status(probe: TopicProbe):
+    values = probe.values()
+    return values[-1] if values else None
+
+
+def test_every_transition_and_what_each_state_publishes(tmp_path, ros_domain, ros_session):
+    node = ros_session.create_node("lifecycle_test")
+    states = TopicProbe(node, topics.MOTOR_STATE, decode=False)
+    status = TopicProbe(node, topics.DRIVE_STATUS)
+    events: list[str] = []
+    node.create_subscription(TransitionEvent, f"{DRIVER}/transition_event",
+                             lambda e: events.append(e.goal_state.label), 10)
+    proc = _driver(tmp_path, ros_domain, "driver_node:autostart:=unconfigured")
+    try:
+        lc = LifecycleClient(node, DRIVER, timeout_s=30.0)
+        assert lc.state() == "unconfigured"
+        # Unconfigured: no drive, nothing on the driver's topics; requests refused with why.
+        answer = _call(node, SetBool, f"{DRIVER}/enable", SetBool.Request(data=True))
+        assert not answer.success and "unconfigured" in answer.message
+        assert not lc.change_state("activate"), "activate from unconfigured must be refused"
+        assert lc.state() == "unconfigured"
+        assert node.count_publishers(topics.MOTOR_STATE.name) == 0 and not states.received
+        assert "configure" in lc.available_transitions()
+
+        assert lc.change_state("configure") and lc.state() == "inactive"
+        # Inactive: the loop runs and publishes; the drive cannot be enabled.
+        assert states.wait_for(lambda r: len(r) >= 50, 10.0)
+        answer = _call(node, SetBool, f"{DRIVER}/enable", SetBool.Request(data=True))
+        assert not answer.success and "inactive" in answer.message
+        refused = _set_parameter(node, "canopen.emulate", True)
+        assert not refused.successful and "read at configure" in refused.reason
+
+        assert lc.change_state("activate") and lc.state() == "active"
+        answer = _call(node, SetBool, f"{DRIVER}/enable", SetBool.Request(data=True))
+        assert answer.success and "accepted" in answer.message
+        assert status.wait_for(lambda r: _status(status).state is ENABLED, 10.0), status.values()
+
+        assert lc.change_state("deactivate") and lc.state() == "inactive"
+        assert status.wait_for(lambda r: _status(status).state is DriveState.SWITCH_ON_DISABLED,
+                               10.0), status.values()
+
+        assert lc.change_state("cleanup") and lc.state() == "unconfigured"
+        # Cleanup: loop stopped, drive closed, the driver's publishers gone from the graph.
+        assert wait_until(lambda: node.count_publishers(topics.MOTOR_STATE.name) == 0, 10.0)
+        n = len(states.received)
+        assert lc.change_state("configure") and lc.state() == "inactive"  # reopened
+        assert states.wait_for(lambda r: len(r) >= n + 50, 10.0)
+        assert lc.change_state("shutdown") and lc.state() == "finalized"
+        # ~/transition_event: every transition, its intermediate and its goal state.
+        steps = ["configuring", "inactive", "activating", "active", "deactivating", "inactive",
+                 "cleaningup", "unconfigured", "configuring", "inactive", "shuttingdown",
+                 "finalized"]
+        assert wait_until(lambda: events == steps, 10.0), events
+    finally:
+        code = proc.stop()
+    out = proc.output()
+    assert code == 0, out
+    assert out.count("loop running") == 2 and "unconfigured: loop stopped, drive closed" in out
+
+
+def test_a_configure_that_fails_stays_unconfigured_and_succeeds_after_a_parameter_change(
+        tmp_path, ros_domain, ros_session):
+    node = ros_session.create_node("lifecycle_test")
+    # A CANopen bus on which no drive answers (the silent node id): the set-up times out.
+    proc = _driver(tmp_path, ros_domain, "driver_node:autostart:=unconfigured",
+                   "driver_node:backend:=canopen", "driver_node:canopen.interface:=virtual",
+                   "driver_node:canopen.channel:=evrr-nobody",
+                   "driver_node:canopen.sdo_timeout_s:=0.05")
+    try:
+        lc = LifecycleClient(node, DRIVER, timeout_s=30.0)
+        assert not lc.change_state("configure")
+        assert lc.state() == "unconfigured"
+        assert proc.wait_for_output("configure failed, unconfigured", 5.0)
+        assert "did not come up" in proc.output()
+        # Unconfigured: the parameter may change; the next configure uses it.
+        assert _set_parameter(node, "canopen.emulate", True).successful
+        assert lc.change_state("configure"), proc.output()
+        assert lc.state() == "inactive"
+    finally:
+        code = proc.stop()
+    assert code == 0, proc.output()
+
+
+def test_deactivate_mid_burst_stops_the_current_within_one_cycle(tmp_path, ros_domain,
+                                                                 ros_session):
+    """jump_pipeline on the lockstep clock, which the test holds as a participant: the clock
+    stops mid-burst, the test deactivates, the clock goes on; from the next cycle the
+    current is zero and the drive disabled."""
+    node = ros_session.create_node("lifecycle_test")
+    commands = TopicProbe(node, topics.CURRENT_COMMAND)
+    states = TopicProbe(node, topics.MOTOR_STATE)
+    status = TopicProbe(node, topics.DRIVE_STATUS)
+    permits = PermitPublisher(node, "lifecycle_test")
+    permits.permit(0)
+    proc = _driver(tmp_path, ros_domain, "driver_node:clock:=lockstep",
+                   "driver_node:use_sim_time:=true", "jump_controller:use_sim_time:=true",
+                   "driver_node:lockstep.participants:=['lifecycle_test']",
+                   "jump_controller:auto_start:=true", exe="jump_pipeline",
+                   files=("driver.yaml", "jump_controller.yaml"))
+    try:
+        # Run the clock 10 ms at a time until the burst's peak current is commanded.
+        until = 0
+
+        def answered(r, t: int) -> bool:
+            return bool(r) and r[-1].value.answers_stamp_ns >= t
+
+        while True:
+            until += 10 * PERIOD_NS
+            assert until < 5_000_000_000, "no burst within 5 s of simulation time"
+            permits.permit(until)
+            assert commands.wait_for(lambda r, t=until: answered(r, t), 30.0), \
+                proc.output()[-3000:]
+            if commands.values()[-1].iq_command >= 90.0:
+                break
+        burst_at = until
+        lc = LifecycleClient(node, DRIVER, timeout_s=30.0)
+        assert lc.change_state("deactivate")  # with the clock held at burst_at
+        permits.permit(burst_at + 20 * PERIOD_NS)
+        assert states.wait_for(lambda r: r[-1].value.stamp_ns >= burst_at + 20 * PERIOD_NS,
+                               30.0)
+        after = [s for s in states.values() if s.stamp_ns > burst_at]
+        before = [s for s in states.values() if s.stamp_ns <= burst_at]
+        assert before[-1].iq_actual > 50.0, before[-1]  # it was mid-burst
+        # The next cycle commands zero (the command stream of the burst ends at burst_at);
+        # the drive's current follows within its loop's lag and the feedback's one period.
+        assert all(c.answers_stamp_ns <= burst_at for c in commands.values())
+        assert all(abs(s.iq_actual) < 1.0 for s in after[3:]), [s.iq_actual for s in after[:6]]
+        assert status.wait_for(lambda r: _status(status).state is not ENABLED, 10.0)
+        assert lc.state() == "inactive"
+    finally:
+        permits.forever()
+        code = proc.stop()
+    assert code == 0, proc.output()
+
+
+@pytest.mark.parametrize("service", ["position", "start", "abort", "reset"])
+def test_jump_commands_as_services_answer_accepted_or_why_not(service, tmp_path, ros_domain,
+                                                              ros_session):
+    node = ros_session.create_node("lifecycle_test")
+    proc = _driver(tmp_path, ros_domain, exe="jump_pipeline",
+                   files=("driver.yaml", "jump_controller.yaml"))
+    try:
+        answer = _call(node, Trigger, f"/jump_controller/{service}", Trigger.Request(), 30.0)
+    finally:
+        code = proc.stop()
+    assert code == 0, proc.output()
+    # In idle, with the drive disabled: 'position' is taken, 'start' is not (not positioned),
+    # 'abort' is a safe stop from any phase, 'reset' only after done or fault.
+    expected = {"position": True, "start": False, "abort": True, "reset": False}[service]
+    assert answer.success is expected, answer.message
+    assert answer.message, "an answer always says what was done or why not"
