@@ -10,7 +10,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "tests"]),
-    package_data={PACKAGE: ["*.yaml", "*.eds", "data/*"]},
+    package_data={PACKAGE: ["*.yaml", "*.eds", "data/*", "sim_mujoco/*.xml"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
@@ -21,7 +21,9 @@ setup(
     # rclpy and the message packages come from apt on a ROS machine and from the
     # ros-jazzy-* wheels elsewhere (ros2_ws/requirements.lock); not listed here so
     # that an apt ROS install is not shadowed by pip.
-    install_requires=["numpy", "scipy", "matplotlib", "PyYAML", "mcap", "rosbags", "evrr_msgs_py"],
+    # mujoco: the sim_mujoco engine only, imported lazily (the rest works without it).
+    install_requires=["numpy", "scipy", "matplotlib", "PyYAML", "mcap", "rosbags", "mujoco",
+                      "evrr_msgs_py"],
     python_requires=">=3.11",
     zip_safe=True,
     maintainer="EVRR-K developers",
@@ -36,6 +38,8 @@ setup(
             "monitor = evrr_control.monitor.node:main",
             "analyze = evrr_control.analysis.analyze_cli:main",
             "replay = evrr_control.analysis.replay_cli:main",
+            "physics_crosscheck = evrr_control.sim_mujoco.crosscheck_cli:main",
+            "physics_ablation = evrr_control.sim_mujoco.ablation_cli:main",
         ],
     },
 )
