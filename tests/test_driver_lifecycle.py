@@ -205,3 +205,34 @@ def test_jump_commands_as_services_answer_accepted_or_why_not(service, tmp_path,
     expected = {"position": True, "start": False, "abort": True, "reset": False}[service]
     assert answer.success is expected, answer.message
     assert answer.message, "an answer always says what was done or why not"
+
+
+def test_the_launchers_driver_states_are_the_nodes_autostart_choices():
+    from evrr_drivers.bringup import DRIVER_STATES
+    from evrr_drivers.driver.config import AUTOSTART_CHOICES
+
+    assert set(DRIVER_STATES) == set(AUTOSTART_CHOICES)
+
+
+def test_evrr_launch_leaves_the_driver_inactive_for_a_manager_to_activate(tmp_path, ros_domain,
+                                                                          ros_session):
+    node = ros_session.create_node("lifecycle_test")
+    status = TopicProbe(node, topics.DRIVE_STATUS)
+    proc = NodeProcess([str(VENV_BIN / "evrr_launch"), "--driver-state", "inactive",
+                        "--log-dir", str(tmp_path / "logs"), "--bag-dir", str(tmp_path / "bag")],
+                       domain_id=None, env=ros_env(ros_domain),
+                       log_path=tmp_path / "evrr_launch.log").start()
+    try:
+        lc = LifecycleClient(node, DRIVER, timeout_s=60.0)
+        assert wait_until(lambda: lc.state() == "inactive", 60.0), lc.state()
+        # Inactive: the composed controller is not stepped, so it refuses and says why.
+        answer = _call(node, Trigger, "/jump_controller/position", Trigger.Request(), 30.0)
+        assert not answer.success and "no motor state" in answer.message, answer.message
+        assert lc.change_state("activate") and lc.state() == "active"
+        # Active: 'position' is taken; it enables the drive and moves to q2_0.
+        assert wait_until(lambda: _call(node, Trigger, "/jump_controller/position",
+                                        Trigger.Request()).success, 10.0)
+        assert status.wait_for(lambda r: _status(status).state is ENABLED, 10.0), status.values()
+    finally:
+        code = proc.stop()
+    assert code == 0, proc.output()

@@ -63,6 +63,9 @@ CONFIG_DIR_HELP = ("directory of the params files platform_1dof.yaml, driver.yam
 
 PIPELINE_FORMS = ("composed", "processes")
 CLOCKS = ("realtime", "lockstep")
+# driver_node's 'autostart' choices (driver.config.AUTOSTART_CHOICES; this module stays
+# import-light for launch files, tests/test_driver_lifecycle.py checks the two agree).
+DRIVER_STATES = ("active", "inactive", "unconfigured")
 
 
 OVERRIDE_NODES = ("driver_node", "jump_controller", "monitor")
@@ -157,14 +160,21 @@ def jump_pipeline(
     form: str = "composed",
     clock: str = "realtime",
     operators: Sequence[str] = (),
+    driver_state: str = "active",
 ) -> list[NodeSpec]:
     """The monitor (recorder) first, then the driver (the 1 kHz clock) and the controller:
     composed in one process (jump_pipeline: the controller stepped in the driver's cycle, no
     DDS hop on the 1 kHz path) or as two processes (driver_node, jump_controller).
     clock='lockstep': simulation time owned by the driver (lockstep_overrides); `operators`
-    are further lockstep participants (nodes that hold the clock for their commands)."""
+    are further lockstep participants (nodes that hold the clock for their commands).
+    driver_state: the lifecycle state the driver takes by itself (its 'autostart', as a
+    spawner would activate it): active, or inactive / unconfigured for a lifecycle manager
+    (or the user: /driver_node/change_state) to take it on."""
     if form not in PIPELINE_FORMS:
         raise ValueError(f"pipeline form {form!r} unknown; allowed: {', '.join(PIPELINE_FORMS)}")
+    if driver_state not in DRIVER_STATES:
+        raise ValueError(f"driver state {driver_state!r} unknown; allowed: "
+                         f"{', '.join(DRIVER_STATES)}")
     if clock not in CLOCKS:
         raise ValueError(f"clock {clock!r} unknown; allowed: {', '.join(CLOCKS)}")
     cfg = config or config_dir()
@@ -175,7 +185,8 @@ def jump_pipeline(
     monitor = {**base.get("monitor", {}), **extra.get("monitor", {})}
     if bag_dir is not None:
         monitor["bag_dir"] = str(bag_dir)
-    driver = {"backend": backend, **base.get("driver_node", {}), **extra.get("driver_node", {})}
+    driver = {"backend": backend, "autostart": driver_state, **base.get("driver_node", {}),
+              **extra.get("driver_node", {})}
     controller = {**base.get("jump_controller", {}), **extra.get("jump_controller", {})}
     check_clock({"driver_node": driver, "jump_controller": controller, "monitor": monitor})
     specs = [NodeSpec("evrr_control", "monitor", "monitor", (shared, cfg / "monitor.yaml"),

@@ -30,6 +30,7 @@ from evrr_msgs_py.runtime import (
 from .bringup import (
     CLOCKS,
     CONFIG_DIR_HELP,
+    DRIVER_STATES,
     OVERRIDE_NODES,
     PIPELINE_FORMS,
     NodeSpec,
@@ -199,6 +200,11 @@ def main(argv: list[str] | None = None) -> int:
                         "simulation time owned by the driver (simulated backends), every node "
                         "on use_sim_time; the clock starts once the monitor (and a separate "
                         "controller) are up (default: %(default)s)")
+    parser.add_argument("--driver-state", choices=DRIVER_STATES, default="active",
+                        help="lifecycle state driver_node takes by itself, as a spawner "
+                        "would: active; inactive (configured, loop running, commands "
+                        "refused) or unconfigured, for a lifecycle manager or the user "
+                        "(/driver_node/change_state) to take on (default: %(default)s)")
     parser.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
                         help=CONFIG_DIR_HELP)
     parser.add_argument("--bag-dir", type=Path, default=None, metavar="DIR",
@@ -220,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     try:
         specs = jump_pipeline(args.config_dir or config_dir(), args.backend, args.bag_dir,
-                              extra, form=args.pipeline, clock=args.clock)
+                              extra, form=args.pipeline, clock=args.clock,
+                              driver_state=args.driver_state)
     except ValueError as exc:
         parser.error(str(exc))
     stop = StopRequest().install()  # a signal from here on: stop the nodes in order

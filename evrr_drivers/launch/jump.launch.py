@@ -1,5 +1,6 @@
 """ros2 launch evrr_drivers jump.launch.py [backend:=sim|canopen] [bag_dir:=...]
     [pipeline:=composed|processes] [clock:=realtime|lockstep]
+    [driver_state:=active|inactive|unconfigured]
 
 The same nodes and parameters files as `evrr_launch` (both read evrr_drivers.bringup).
 """
@@ -19,8 +20,10 @@ def _nodes(context):
     bag_dir = LaunchConfiguration("bag_dir").perform(context) or None
     form = LaunchConfiguration("pipeline").perform(context)
     clock = LaunchConfiguration("clock").perform(context)
+    driver_state = LaunchConfiguration("driver_state").perform(context)
     actions = []
-    for spec in jump_pipeline(backend=backend, bag_dir=bag_dir, form=form, clock=clock):
+    for spec in jump_pipeline(backend=backend, bag_dir=bag_dir, form=form, clock=clock,
+                              driver_state=driver_state):
         # Overrides per node section (a composed process hosts two nodes with their own
         # parameters), parsed as YAML like `-p`, in a params file after the shipped ones.
         sections = {node: {"ros__parameters": {k: yaml.safe_load(v) for k, v in params.items()}}
@@ -48,5 +51,9 @@ def generate_launch_description() -> LaunchDescription:
                               description="composed | processes"),
         DeclareLaunchArgument("clock", default_value="realtime",
                               description="realtime | lockstep (simulated backends)"),
+        DeclareLaunchArgument("driver_state", default_value="active",
+                              description="lifecycle state driver_node takes by itself: "
+                              "active | inactive | unconfigured (then: ros2 lifecycle set "
+                              "/driver_node configure, activate)"),
         OpaqueFunction(function=_nodes),
     ])
