@@ -93,8 +93,13 @@ def test_bench_pipeline_quick_run_writes_the_documented_json(tmp_path: Path, ros
     assert 0.0 <= probe["published_within_one_period_fraction"] <= 1.0
     assert doc["forms"]["composed"]["cpu"]["per_node"]["jump_pipeline"]["sched_fifo_threads"] >= 0
     comp = doc["comparison"]
-    for key in ("latency_median", "latency_p99", "command_publish_median", "pipeline_cpu"):
-        assert _finite(comp[key]) and comp[key] > 0, key
+    # A latency ratio needs that latency in both forms; on a loaded machine the probe may
+    # receive no command of one form (see _check_form), and then the ratio is absent.
+    forms = doc["forms"]
+    for key, kind in (("latency_median", "state_to_command"), ("latency_p99", "state_to_command"),
+                      ("command_publish_median", "command_publish"), ("pipeline_cpu", None)):
+        measured = kind is None or all(f["latency_us"][kind]["n"] for f in forms.values())
+        assert (_finite(comp[key]) and comp[key] > 0) if measured else comp[key] is None, key
     assert doc["recommendation"]["form"] in bench_pipeline.FORMS
 
 
