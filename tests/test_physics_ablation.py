@@ -70,3 +70,15 @@ def test_bad_input_exits_2_naming_the_option(tmp_path: Path, capsys) -> None:
     assert "--q2-0" in capsys.readouterr().err
     assert main(["--platform", str(tmp_path / "missing.yaml")]) == 2
     assert "--platform" in capsys.readouterr().err
+
+
+def test_the_readme_table_is_what_the_command_prints(tmp_path: Path) -> None:
+    """The README's ablation table is generated (physics_ablation --out), never typed."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    start, end = "<!-- physics_ablation:start -->\n", "\n<!-- physics_ablation:end -->"
+    assert start in readme and end in readme
+    published = readme.split(start, 1)[1].split(end, 1)[0]
+    out = tmp_path / "ablation.md"
+    assert main(["--out", str(out)]) == 0
+    assert published == out.read_text().rstrip("\n"), (
+        "README's ablation table differs from `physics_ablation`: regenerate it")
