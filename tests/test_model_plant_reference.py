@@ -8,7 +8,7 @@ positioning hold, the burst, take-off, flight, touchdown, the knee sinking into 
 stop and out again - every reported quantity must stay within 1e-9 of the reference algorithm
 kept verbatim below, and every phase switch must fall in the same step.  The reference takes
 the leg's terms and k(q2), k'(q2) as it did then, from Leg.make_plant_terms and
-plant._ratio_function (BallScrewCrank.ratio_and_derivative), both unchanged since 3aafb16 and
+mechanism.ratio_function (BallScrewCrank.ratio_and_derivative), both unchanged since 3aafb16 and
 off the fused path (the plant still uses them for the touchdown impulse and energy()).
 """
 
@@ -30,7 +30,8 @@ from evrr_control.model import (
     platform_leg,
     platform_mechanism,
 )
-from evrr_control.model.plant import PlantState, PlatformPlant, _ratio_function
+from evrr_control.model.mechanism import ratio_function
+from evrr_control.model.plant import PlantState, PlatformPlant
 
 from tests.test_model_plant import MOTOR
 
@@ -49,7 +50,7 @@ class ReferencePlant:
         self._h = dt / params.substeps
         self._n_sub = params.substeps
         self._terms = leg.make_plant_terms()
-        self._ratio = _ratio_function(transmission)
+        self._ratio = ratio_function(transmission)
         self._M = leg.total_mass
         self._Mg = leg.total_mass * params.g
         self._Jr = motor.rotor_inertia

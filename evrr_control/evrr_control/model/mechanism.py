@@ -7,6 +7,7 @@ float, computed with ``math`` so the 1 kHz plant stays cheap) or a numpy array (
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -223,6 +224,15 @@ class FixedRatio:
 
     def __repr__(self) -> str:
         return f"FixedRatio({self.params!r}, {self.homing!r})"
+
+
+def ratio_function(transmission: Transmission) -> Callable[[float], tuple[float, float]]:
+    """q2 -> (k, dk/dq2) as floats: the transmission's fused scalar form when it has one (a
+    plant calls it every substep), else its two vectorised methods."""
+    fast = getattr(transmission, "ratio_and_derivative", None)
+    if fast is not None:
+        return fast
+    return lambda q: (float(transmission.ratio(q)), float(transmission.ratio_derivative(q)))
 
 
 def guarded_joint_speed(k: ArrayLike, omega_m: ArrayLike, k_min: float = 1e-3) -> Value:

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 from .errors import ModelParameterError
 from .leg import Leg
-from .mechanism import FixedRatio, Transmission, make_transmission
+from .mechanism import FixedRatio, Transmission, make_transmission, ratio_function
 from .motor import MotorModel
 from .params import PLATFORM_1DOF, PlantParams, _positive, check_knee_angle
 
@@ -73,13 +73,6 @@ class PlantState:
     joint_torque: float = 0.0  # N m, the motor's torque delivered at the knee (after efficiency)
 
 
-def _ratio_function(transmission: Transmission) -> Callable[[float], tuple[float, float]]:
-    fast = getattr(transmission, "ratio_and_derivative", None)
-    if fast is not None:
-        return fast
-    return lambda q: (float(transmission.ratio(q)), float(transmission.ratio_derivative(q)))
-
-
 class PlatformPlant:
     """The simulated platform: step(motor_torque) advances exactly dt."""
 
@@ -95,7 +88,7 @@ class PlatformPlant:
         self._h = self.dt / params.substeps
         self._n_sub = params.substeps
         self._terms = leg.make_plant_terms()
-        self._ratio = _ratio_function(transmission)
+        self._ratio = ratio_function(transmission)
         self._M = leg.total_mass
         self._Mg = leg.total_mass * params.g
         self._Jr = motor.rotor_inertia

@@ -15,37 +15,28 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
 
-from evrr_msgs_py.params import ParameterConfigError
-
 from ..model.errors import ModelParameterError
+from .cli_common import BadInputError, add_platform_options, bad, parse, platform_and_start
 from .errors import MujocoUnavailableError
-from .plant import DEFAULT_SUBSTEPS
-from .platform_file import default_platform_path, load_platform
 
+PROG = "physics_crosscheck"
 JSON_NAME = "crosscheck.json"
 PNG_NAME = "crosscheck.png"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="physics_crosscheck", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--platform", type=Path, default=None,
-                   help="platform params file (default: config/platform_1dof.yaml)")
-    p.add_argument("--q2-0", type=float, default=-2.27, dest="q2_0", metavar="RAD",
-                   help="initial knee angle, inside the knee range (default -2.27)")
+    add_platform_options(p)
     p.add_argument("--out-dir", type=Path, default=None,
                    help="where the JSON and PNG go; must not exist or be empty "
                         "(default: runs/physics_crosscheck_<UTC time>)")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help=f"JSON path (default: OUT_DIR/{JSON_NAME})")
-    p.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS,
-                   help=f"MuJoCo substeps per 1 ms period (default {DEFAULT_SUBSTEPS}; more: a "
-                        "smaller step)")
     return p
 
 
@@ -53,44 +44,28 @@ def _out_dir(arg: Path | None) -> Path:
     if arg is None:
         return Path("runs") / time.strftime("physics_crosscheck_%Y%m%dT%H%M%SZ", time.gmtime())
     if arg.exists() and (not arg.is_dir() or any(arg.iterdir())):
-        raise ValueError(f"--out-dir {arg}: exists and is not an empty directory")
+        raise BadInputError(f"--out-dir {arg}: exists and is not an empty directory")
     return arg
 
 
-def _bad(message: str) -> int:
-    print(f"physics_crosscheck: {message}", file=sys.stderr)
-    return 2
-
-
 def main(argv: list[str] | None = None) -> int:
-    try:
-        args = build_parser().parse_args(argv)
-    except SystemExit as exc:  # argparse: 0 for --help, 2 for a bad option
-        return int(exc.code or 0)
-    platform_path = args.platform if args.platform is not None else default_platform_path()
+    args = parse(build_parser(), argv)
+    if isinstance(args, int):
+        return args
     try:
         out_dir = _out_dir(args.out_dir)
-        platform = load_platform(platform_path)
-    except (ValueError, ParameterConfigError) as exc:
-        return _bad(f"--platform {platform_path}: {exc}" if not str(exc).startswith("--")
-                    else str(exc))
-    if not math.isfinite(args.q2_0):
-        return _bad(f"--q2-0 {args.q2_0}: not a finite number")
-    if args.substeps < 1:
-        return _bad(f"--substeps {args.substeps}: must be >= 1")
-    try:
-        from .crosscheck import check_start_angle, crosscheck, result_to_dict
-        from .crosscheck_plot import write_overlay
+        platform_path, platform = platform_and_start(args)
+    except BadInputError as exc:
+        return bad(PROG, str(exc))
+    from .crosscheck import crosscheck, result_to_dict
+    from .crosscheck_plot import write_overlay
 
-        check_start_angle(args.q2_0, platform)
-    except ModelParameterError as exc:
-        return _bad(f"--q2-0 {args.q2_0}: {exc}")
     try:
         result = crosscheck(platform, args.q2_0, substeps=args.substeps)
     except MujocoUnavailableError as exc:
-        return _bad(str(exc))
+        return bad(PROG, str(exc))
     except ModelParameterError as exc:  # the platform cannot be modelled (e.g. l1 != l2)
-        return _bad(f"--platform {platform_path}: {exc}")
+        return bad(PROG, f"--platform {platform_path}: {exc}")
     doc = result_to_dict(result)
     doc["platform"] = str(platform_path)
     json_path = args.json if args.json is not None else out_dir / JSON_NAME
@@ -101,8 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     print(format_summary(doc))
     print(f"written: {json_path}, {png}")
     if not result.passed:
-        print("physics_crosscheck: targets missed: " + ", ".join(result.failed_targets()),
-              file=sys.stderr)
+        print(f"{PROG}: targets missed: " + ", ".join(result.failed_targets()), file=sys.stderr)
         return 1
     return 0
 

@@ -45,7 +45,7 @@ the ankle is at z = 0 when the foot touches.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -54,7 +54,7 @@ import numpy as np
 
 from ..model.errors import ModelParameterError
 from ..model.leg import Leg
-from ..model.mechanism import Transmission, make_transmission
+from ..model.mechanism import Transmission, make_transmission, ratio_function
 from ..model.motor import MotorModel
 from ..model.params import PLATFORM_1DOF, PlantParams, _positive, check_knee_angle
 from ..model.plant import FLIGHT, STANCE, PlantState
@@ -67,13 +67,6 @@ DEFAULT_INTEGRATOR = "RK4"
 # would start in free fall.  Placed this far into it, it starts in contact (far below any
 # reported precision; the stance penetration under load is ~1e-10 m).
 SEAT_DEPTH = 1e-9
-
-
-def _ratio_function(transmission: Transmission) -> Callable[[float], tuple[float, float]]:
-    fast = getattr(transmission, "ratio_and_derivative", None)
-    if fast is not None:
-        return fast
-    return lambda q: (float(transmission.ratio(q)), float(transmission.ratio_derivative(q)))
 
 
 class MujocoPlant:
@@ -104,7 +97,7 @@ class MujocoPlant:
         self.data = self._mj.MjData(self.model)
         self._probe = self._mj.MjData(self.model)  # for queries that must not touch the state
         self._bind()
-        self._ratio = _ratio_function(transmission)
+        self._ratio = ratio_function(transmission)
         self._Jr = float(motor.rotor_inertia)
         self._eta = float(params.screw_efficiency)
         self._inv_eta = 1.0 / self._eta
