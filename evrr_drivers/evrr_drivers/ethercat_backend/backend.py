@@ -1,0 +1,406 @@
+"""The ethercat backend: N Elmo drives (real or emulated) on one EtherCAT line, through the
+SOEM master (master.EthercatMaster). EthercatAxes is the N-axis form the driver node runs
+(make_axes); EthercatDrive the one-drive Drive over an EthercatAxes of one.
+
+open(): scan and identity check of every slave, PREOP, per slave the CoE set-up (controlword
+0, 0x6075 rated current written when configured and read back -> units, encoder resolution,
+0x6073 max current written and read back, mode 10 = CST shown in 0x6061), PDO assignment by
+SDO written and read back (0x1C12 -> 0x1600: controlword, target torque; 0x1C13 -> 0x1A00:
+statusword, position, velocity, current actual, error code), config_map, SAFEOP, OP. Every
+refusal is a named DriveConfigError / AlStateError, and nothing is enabled.
+
+exchange(): ONE LRW frame per period for every axis. A wrong working counter or no frame
+for ethercat.max_bad_frames cycles in a row, or a slave found out of OP (AL states read every
+ethercat.state_check_cycles cycles and on every bad frame), latches DISCONNECTED on every
+axis with the reason (the AL status code by name) and starts the safe stop; the driver node
+stops on it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import struct
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from evrr_msgs_py.drive import DriveRequestKind, DriveState
+
+from ..backends import DriveAxes, axes_settings
+from ..cia402 import DISABLE_VOLTAGE, ModesOfOperation, decode_statusword
+from ..drive import DriveFeedback, DriveSequencing, SequencedDrive
+from ..units import DriveConfigError, DriveError, ElmoUnits, PositionUnwrapper
+from . import objects as o
+from .config import EthercatConfig
+from .emulated_link import EmulatedSegment
+from .frames import AlState, al_state_name, al_status_text
+from .master import EthercatMaster, SlaveIdentity
+
+_RX = struct.Struct("<Hh")  # controlword, target torque (RXPDO_OBJECTS)
+_TX = struct.Struct("<HiihH")  # statusword, position, velocity, current, error (TXPDO_OBJECTS)
+_CLOSE_CYCLES = 20
+
+
+def _sim_keys() -> tuple[str, ...]:
+    from ..sim.backend import sim_config_keys
+
+    return sim_config_keys()
+
+
+class _Axis:
+    """One slave's master-side state."""
+
+    def __init__(self, index: int, config: EthercatConfig) -> None:
+        self.index = index
+        self.config = config
+        self.seq = DriveSequencing()
+        self.unwrap = PositionUnwrapper()
+        self.units: ElmoUnits | None = None
+        self.slave: Any = None
+        self.last = (0, 0, 0, 0, 0)
+        self.mapping: dict[str, list] = {}
+
+
+class EthercatAxes(DriveAxes):
+    """configs: one EthercatConfig per axis, slave i = axis i in line order. The bus settings
+    (interface, netns, emulate, timeouts, fault thresholds, period) are the first axis's; the
+    identity, rated and max current are each axis's own. emulated_settings: the simulated
+    drives' (sim backend) settings, for ethercat.emulate."""
+
+    backend_name = "ethercat"
+
+    def __init__(self, configs: Sequence[EthercatConfig], names: Sequence[str],
+                 emulated_settings: Mapping[str, Any] | None = None) -> None:
+        if not configs or len(configs) != len(names):
+            raise DriveConfigError("axes", list(names), "one ethercat config per axis")
+        self.config = configs[0]
+        self.names = tuple(names)
+        self.axes = [_Axis(i, cfg) for i, cfg in enumerate(configs)]
+        self._emulated_settings = dict(emulated_settings or {})
+        self.master: EthercatMaster | None = None
+        self.segment: EmulatedSegment | None = None
+        self.identities: list[tuple[int, int, int]] = []
+        self._expected_wkc = 0
+        self._bad = 0
+        self._cycles = 0
+        self._fault = ""
+        self.stats = {"cycles": 0, "bad_frames": 0, "max_consecutive_bad": 0}
+        self._opened = False
+        self._closed = False
+
+    # -- properties -------------------------------------------------------------------------
+    @property
+    def units(self) -> tuple[ElmoUnits, ...]:
+        if any(a.units is None for a in self.axes):
+            raise DriveError("ethercat drive units are read from the drives (0x6075) in open()")
+        return tuple(a.units for a in self.axes)  # type: ignore[misc]
+
+    @property
+    def states(self) -> tuple[DriveState, ...]:
+        return tuple(a.seq.state for a in self.axes)
+
+    @property
+    def statuswords(self) -> tuple[int, ...]:
+        return tuple(a.seq.statusword for a in self.axes)
+
+    @property
+    def fault(self) -> str:
+        """Why every axis counts as DISCONNECTED ('' while none does)."""
+        return self._fault
+
+    # -- open ------------------------------------------------------------------------------
+    def open(self) -> None:
+        if self._closed:
+            raise DriveError("ethercat drive was closed; make a new one")
+        if self._opened:
+            return
+        cfg = self.config
+        try:
+            ifname, netns = cfg.interface, cfg.netns
+            if cfg.emulate:
+                self.segment = EmulatedSegment(len(self.axes), self._emulated_settings,
+                                               rt_priority=cfg.emulator_rt_priority).start()
+                ifname, netns = self.segment.master_if, self.segment.netns
+            m = self.master = EthercatMaster(
+                ifname, [SlaveIdentity(a.config.vendor_id, a.config.product_code or None,
+                                       a.config.revision or None) for a in self.axes],
+                netns=netns, state_timeout_s=cfg.state_timeout_s,
+                receive_timeout_us=cfg.receive_timeout_us, allow_ip=cfg.allow_ip)
+            m.open()
+            self.identities = m.scan()
+            m.require_state(AlState.PREOP)
+            for axis in self.axes:
+                self._configure_coe(axis)
+            m.map()
+            m.require_state(AlState.SAFEOP)
+            for axis in self.axes:
+                axis.slave = m.slaves[axis.index]
+                axis.slave.output = _RX.pack(DISABLE_VOLTAGE, 0)
+            m.operational(period_s=cfg.period_s)
+            self._expected_wkc = m.expected_wkc
+            for axis in self.axes:
+                axis.last = _TX.unpack(axis.slave.input)
+                axis.seq = DriveSequencing()
+                axis.seq.observe(axis.last[0], decode_statusword(axis.last[0]))
+                axis.unwrap = PositionUnwrapper()
+        except BaseException:
+            self._teardown()
+            raise
+        self._opened = True
+
+    def _configure_coe(self, axis: _Axis) -> None:
+        m, cfg, i = self.master, axis.config, axis.index
+        assert m is not None
+        m.sdo_write(i, o.CONTROLWORD, 0, "<H", DISABLE_VOLTAGE, check=False)
+        if cfg.rated_current_a:
+            m.sdo_write(i, o.MOTOR_RATED_CURRENT, 0, "<I", round(cfg.rated_current_a * 1000))
+        rated_ma = m.sdo_read(i, o.MOTOR_RATED_CURRENT, 0, "<I")
+        inc = m.sdo_read(i, o.POSITION_ENCODER_RESOLUTION, 1, "<I")
+        revs = m.sdo_read(i, o.POSITION_ENCODER_RESOLUTION, 2, "<I")
+        per_rev = inc // revs if revs and inc % revs == 0 else 0
+        if per_rev <= 0 or per_rev & (per_rev - 1):
+            raise DriveConfigError(f"ethercat slave {i} 0x608F position encoder resolution",
+                                   f"{inc}/{revs}", "a power of two of counts per revolution")
+        units = ElmoUnits.from_rated_current_ma(rated_ma, per_rev.bit_length() - 1)
+        if cfg.peak_current_a is not None:
+            units.check_representable("peak_current", cfg.peak_current_a)
+        if cfg.max_current_a:
+            units.check_representable("iq_limit_a (0x6073 max current)", cfg.max_current_a)
+            m.sdo_write(i, o.MAX_CURRENT, 0, "<H", units.amps_to_permille(cfg.max_current_a))
+        axis.units = units
+        m.sdo_write(i, o.MODES_OF_OPERATION, 0, "<b", int(ModesOfOperation.CYCLIC_SYNC_TORQUE))
+        self._wait_for_mode(i)
+        m.assign_pdos(i, o.RXPDO_ASSIGN, o.RXPDO_MAP, o.RXPDO_OBJECTS)
+        m.assign_pdos(i, o.TXPDO_ASSIGN, o.TXPDO_MAP, o.TXPDO_OBJECTS)
+        for name, assign, pdo, want in (("rx", o.RXPDO_ASSIGN, o.RXPDO_MAP, o.RXPDO_OBJECTS),
+                                        ("tx", o.TXPDO_ASSIGN, o.TXPDO_MAP, o.TXPDO_OBJECTS)):
+            held = m.read_mapping(i, assign)
+            if held != [(pdo, list(want))]:
+                raise DriveConfigError(
+                    f"ethercat slave {i} {name} PDO mapping (0x{assign:04X})",
+                    [(hex(p), [str(e) for e in es]) for p, es in held],
+                    f"0x{pdo:04X} = {[str(e) for e in want]}")
+            axis.mapping[name] = held
+
+    def _wait_for_mode(self, i: int) -> None:
+        m = self.master
+        assert m is not None
+        deadline = time.monotonic() + self.config.mode_timeout_s
+        while (shown := m.sdo_read(i, o.MODES_OF_OPERATION_DISPLAY, 0, "<b")) != \
+                ModesOfOperation.CYCLIC_SYNC_TORQUE:
+            if time.monotonic() > deadline:
+                raise DriveError(f"ethercat slave {i}: 0x6061 shows mode {shown}, not 10 "
+                                 f"(cyclic synchronous torque) within ethercat.mode_timeout_s"
+                                 f" = {self.config.mode_timeout_s:g} s")
+            time.sleep(0.005)
+
+    # -- cycle -------------------------------------------------------------------------------
+    def request(self, kind: DriveRequestKind) -> None:
+        for axis in self.axes:
+            axis.seq.request(kind)
+
+    def safe_stop(self, reason: str) -> None:
+        for axis in self.axes:
+            axis.seq.safe_stop(reason)
+
+    def exchange(self, iq_targets: Sequence[float]) -> Sequence[DriveFeedback]:
+        m = self.master
+        if m is None or not self._opened:
+            raise DriveError("ethercat drive not open (call open() first)" if not self._closed
+                             else "ethercat drive closed")
+        for axis, iq in zip(self.axes, iq_targets, strict=True):
+            seq = axis.seq
+            axis.slave.output = _RX.pack(seq.next_controlword() & 0xFFFF,
+                                         axis.units.amps_to_permille(seq.gate_target(iq)))  # type: ignore[union-attr]
+        wkc = m.exchange()
+        self._cycles += 1
+        self.stats["cycles"] += 1
+        good = wkc == self._expected_wkc
+        if good:
+            self._bad = 0
+            for axis in self.axes:
+                axis.last = _TX.unpack(axis.slave.input)
+        else:
+            self._bad += 1
+            self.stats["bad_frames"] += 1
+            self.stats["max_consecutive_bad"] = max(self.stats["max_consecutive_bad"], self._bad)
+        if not self._fault:
+            if self._bad >= self.config.max_bad_frames:
+                self._set_fault(
+                    f"ethercat: {self._bad} consecutive cycles without a good frame on "
+                    f"{m.where} (working counter {wkc}, expected {self._expected_wkc})")
+            elif not good or self._cycles % self.config.state_check_cycles == 0:
+                self._check_states()
+        return [self._feedback(axis) for axis in self.axes]
+
+    def _feedback(self, axis: _Axis) -> DriveFeedback:
+        sw, pos, vel, cur, err = axis.last
+        decoded = decode_statusword(sw)
+        axis.seq.observe(sw, decoded)
+        units = axis.units
+        assert units is not None
+        rad = units.counts_to_rad(1)
+        return DriveFeedback(sw, DriveState.DISCONNECTED if self._fault else decoded, err, pos,
+                             vel, cur, axis.unwrap.update(pos) * rad, vel * rad,
+                             units.permille_to_amps(cur), self._fault)
+
+    def _check_states(self) -> None:
+        assert self.master is not None
+        try:
+            states = self.master.states()
+        except Exception:  # a dead link: the bad-frame count decides
+            return
+        for i, (status, code) in enumerate(states):
+            if status == 0:
+                return  # no answer to the state read: the bad-frame count decides
+            if status & 0x0F != AlState.OP or status & 0x10:
+                who = f"axis '{self.names[i]}' " if len(self.axes) > 1 else ""
+                self._set_fault(f"ethercat slave {i} {who}left OP: AL status "
+                                f"{al_state_name(status)}, AL status code {al_status_text(code)}")
+                return
+
+    def _set_fault(self, text: str) -> None:
+        self._fault = text
+        self.safe_stop(text)
+
+    # -- close -------------------------------------------------------------------------------
+    def close(self) -> None:
+        if self._closed:
+            return
+        if self._opened and not self._fault:
+            self.request(DriveRequestKind.DISABLE)
+            for _ in range(_CLOSE_CYCLES):
+                if all(a.seq.sequencer.goal_reached(a.seq.state) for a in self.axes):
+                    break
+                try:
+                    self.exchange([0.0] * len(self.axes))
+                except DriveError:
+                    break
+        self._teardown()
+        self._closed = True
+
+    def _teardown(self) -> None:
+        master, self.master = self.master, None
+        if master is not None:
+            with contextlib.suppress(Exception):  # the link may be gone: nothing to release
+                master.close()
+        segment, self.segment = self.segment, None
+        if segment is not None:
+            segment.stop()
+        self._opened = False
+
+    def __repr__(self) -> str:
+        where = "emulated" if self.config.emulate else self.config.interface
+        state = "closed" if self._closed else "open" if self._opened else "not open"
+        return (f"EthercatAxes({state}, {len(self.axes)} slave(s) on {where}, "
+                f"period={self.config.period_s})")
+
+
+class EthercatDrive(SequencedDrive):
+    """The ethercat backend for one drive (the Drive interface): an EthercatAxes of one.
+    config: an EthercatConfig or the mapping it is read from ('ethercat.*' parameters, flat
+    dotted keys or a nested 'ethercat' section, 'control_period', 'max_current_a',
+    'peak_current', and the emulated drive's sim settings)."""
+
+    backend_name = "ethercat"
+
+    def __init__(self, config: EthercatConfig | Mapping[str, Any] | None = None) -> None:
+        if isinstance(config, EthercatConfig):
+            cfg, rest = config, {}
+        else:
+            cfg, rest = EthercatConfig.from_mapping(config or {}, _sim_keys())
+        self.bus = EthercatAxes([cfg], ("knee",), rest)
+        self._axis = self.bus.axes[0]
+
+    @property
+    def _seq(self) -> DriveSequencing:  # type: ignore[override]
+        return self._axis.seq
+
+    @property
+    def config(self) -> EthercatConfig:
+        return self.bus.config
+
+    @property
+    def units(self) -> ElmoUnits:  # type: ignore[override]
+        return self.bus.units[0]
+
+    @property
+    def fault(self) -> str:
+        return self.bus.fault
+
+    @property
+    def stats(self) -> dict[str, int]:
+        return self.bus.stats
+
+    @property
+    def master(self) -> EthercatMaster | None:
+        return self.bus.master
+
+    @property
+    def segment(self) -> EmulatedSegment | None:
+        return self.bus.segment
+
+    @property
+    def identity(self) -> tuple[int, int, int] | None:
+        return self.bus.identities[0] if self.bus.identities else None
+
+    @property
+    def mapping(self) -> dict[str, list]:
+        return self._axis.mapping
+
+    def open(self) -> None:
+        self.bus.open()
+
+    def request(self, kind: DriveRequestKind) -> None:
+        self.bus.request(kind)
+
+    def exchange(self, iq_target: float) -> DriveFeedback:
+        return self.bus.exchange((iq_target,))[0]
+
+    def safe_stop(self, reason: str) -> None:
+        self.bus.safe_stop(reason)
+
+    def close(self) -> None:
+        self.bus.close()
+
+    def __repr__(self) -> str:
+        return repr(self.bus).replace("EthercatAxes", "EthercatDrive", 1)
+
+
+def _pysoem_available() -> None:
+    try:
+        import pysoem  # noqa: F401
+    except ImportError as exc:
+        raise DriveConfigError("backend", "ethercat",
+                               f"an installed backend (pysoem missing: {exc})") from exc
+
+
+def build_ethercat(config: Mapping[str, Any]) -> EthercatDrive:
+    """The registry's builder (backend 'ethercat'): pysoem missing -> DriveConfigError naming
+    the backend; bad config -> DriveConfigError naming the key."""
+    _pysoem_available()
+    return EthercatDrive(config)
+
+
+def build_ethercat_axes(config: Mapping[str, Any]) -> EthercatAxes:
+    """The registry's N-axis builder: make_axes' config (shared settings plus 'axes', one
+    mapping per axis with its overrides, e.g. 'ethercat.product_code'); axis i is slave i."""
+    _pysoem_available()
+    shared, axes = axes_settings(config)
+    keys = _sim_keys()
+    configs, rests = [], []
+    for name, overrides in axes:
+        try:
+            cfg, rest = EthercatConfig.from_mapping({**shared, **overrides}, keys)
+        except DriveConfigError as exc:
+            if len(axes) == 1:
+                raise
+            raise DriveConfigError(f"{exc.field} (axis '{name}')", exc.value,
+                                   exc.allowed) from exc
+        configs.append(cfg)
+        rests.append(rest)
+    # The emulator runs one set of drive settings for every slave (the first axis's).
+    return EthercatAxes(configs, [name for name, _ in axes], rests[0])
+
+
+__all__ = ["EthercatAxes", "EthercatDrive", "build_ethercat", "build_ethercat_axes"]
