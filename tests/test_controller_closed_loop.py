@@ -230,8 +230,11 @@ def test_the_defaults_also_jump_on_the_drivers_simulated_elmo():
     """Cross-check on evrr_drivers' sim backend (current-loop lag, per-mille current, encoder
     speed): the same defaults take it through the whole sequence. The controller itself never
     imports evrr_drivers; only this test does."""
-    drive_mod = pytest.importorskip("evrr_drivers.drive")
-    node_mod = pytest.importorskip("evrr_drivers.driver_node")
+    # Installed beside evrr_control by ros2_ws/evrr setup: a missing one fails, never skips.
+    from evrr_drivers.driver import config as node_mod
+
+    from evrr_drivers import drive as drive_mod
+
     values = {s.name: s.default for s in node_mod.ALL_PARAM_SPECS}
     drive = drive_mod.make_drive("sim", node_mod.drive_config("sim", values, PLATFORM, DT))
     drive.open()

@@ -50,7 +50,7 @@ def test_a_normal_shutdown_returns(ros_domain: int) -> None:
 
 # executable -> (its main, a parameter of its own its help must list)
 NODE_EXECUTABLES = {
-    "driver_node": ("evrr_drivers.driver_node", "iq_limit_a"),
+    "driver_node": ("evrr_drivers.driver.node", "iq_limit_a"),
     "jump_pipeline": ("evrr_drivers.composed", "q2_takeoff_detect"),
     "jump_controller": ("evrr_control.controller.node", "q2_takeoff_detect"),
     "monitor": ("evrr_control.monitor.node", "bag_dir"),

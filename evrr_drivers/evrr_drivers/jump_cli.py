@@ -55,14 +55,21 @@ from .bringup import (
 from .launcher import Launcher, failure_exit_code, failure_report
 from .lockstep_schedule import LockstepSchedule, RecorderProgress, ScheduleError, run_schedule
 
-# evrr_model.md §7: what the paper measured on the 1-DOF platform.
+# evrr_model.md §7: what the paper measured on the 1-DOF platform (its 63 cm jump height is
+# set against the three heights, HEIGHT_ROWS).
 PAPER_MEASURED = {
-    "estimated_height_m": ("jump height", 0.63, "m"),
     "peak_joint_torque_nm": ("peak joint torque", 250.0, "N m"),
     "peak_joint_speed_rad_s": ("peak joint speed", 15.0, "rad/s"),
     "peak_joint_power_w": ("peak joint power", 1500.0, "W"),
     "max_motor_speed_rpm": ("max motor speed", 3000.0, "rpm"),
 }
+# The jump height three ways (evrr_model.md §10), as the monitor predicts them at take-off.
+HEIGHT_ROWS = (
+    ("estimated_height_m", "(a) H: CoM apex above its straight-leg height"),
+    ("predicted_torso_rise_m", "(b) torso apex above its crouched start"),
+    ("predicted_foot_clearance_m", "(c) foot apex clearance above the ground"),
+)
+PAPER_Q2_0 = -2.27  # rad: the paper's initial angle (130 deg of flexion, evrr_model.md §7)
 TERMINAL = (JumpPhase.DONE, JumpPhase.FAULT)
 OPERATOR_NAME = "evrr_jump_operator"
 PERIOD_NS = 1_000_000  # config/driver.yaml control_rate_hz (the schedule's time grid)
@@ -201,6 +208,11 @@ def format_report(report: JumpReport, backend: str = "sim") -> str:
     for key, (label, measured, unit) in PAPER_MEASURED.items():
         value = getattr(report, key)
         lines.append(f"  {label:<28} {value:>12.3f} {unit:<6} {measured:>8g} {unit}")
+    lines.append("  jump height, predicted at take-off (evrr_model.md §10):")
+    for key, label in HEIGHT_ROWS:
+        paper = "    0.63 m  (paper, see below)" if key == "predicted_torso_rise_m" else ""
+        lines.append(f"    {label:<46} {getattr(report, key):>8.3f} m{paper}")
+    lines.append("  " + paper_height_line(report.takeoff_angle_rad))
     lines.append(f"  {'take-off angle':<28} {report.takeoff_angle_rad:>12.3f} rad")
     lines.append(f"  {'take-off time':<28} {report.takeoff_time_s:>12.3f} s")
     lines.append(f"  {'take-off CoM velocity':<28} {report.takeoff_com_velocity_m_s:>12.3f} m/s")
@@ -209,6 +221,21 @@ def format_report(report: JumpReport, backend: str = "sim") -> str:
     if not report.complete:
         lines.append(f"  PARTIAL report: {report.missing}")
     return "\n".join(lines)
+
+
+def paper_height_line(takeoff_angle: float) -> str:
+    """Which height the paper's 63 cm most plausibly is, and why (README "Jump height"),
+    with the paper's platform and this run's take-off angle."""
+    from evrr_control.monitor.heights import PAPER_JOINT_SPEED, paper_height_check
+    from evrr_control.platform_params import default_platform
+
+    q2_to = takeoff_angle if math.isfinite(takeoff_angle) else -0.65
+    p = default_platform()
+    c = paper_height_check(p.leg, p.plant_params.g, PAPER_Q2_0, q2_to)
+    v = c.joint_speed_rad_s
+    return (f"paper's 63 cm: most plausibly (b), as {c.stroke_m:.2f} m of the torso's rise is "
+            f"the stance stroke: 63 cm needs {v['b']:.1f} rad/s at take-off (paper: ~"
+            f"{PAPER_JOINT_SPEED:g} rad/s peak), as (a) or (c) {v['a']:.0f} or {v['c']:.0f} rad/s")
 
 
 EPILOG = """\
@@ -260,8 +287,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="seconds the whole job may take, start-up to jump report; a "
                         "finite number > 0 (default: %(default)g)")
     parser.add_argument("--no-plot", action="store_true",
-                        help="skip the analysis plot jump_analysis.png in the run directory "
-                        "(default: it is written after a landed jump)")
+                        help="skip the analysis plot jump_analysis.png and the filmstrip "
+                        "jump_filmstrip.png in the run directory (default: both are written "
+                        "after a landed jump; a filmstrip MuJoCo cannot render is a warning)")
     parser.add_argument("--domain-id", default="auto", metavar="auto|env|N",
                         help="ROS domain of the run: auto (default) leases a domain no other "
                         f"run of ours on this host holds ({RUN_DOMAINS.start}.."
@@ -479,7 +507,7 @@ def run_lockstep(op: Operator, launcher: Launcher, interrupted: StopRequest,
     return 0 if report is not None and math.isfinite(report.estimated_height_m) else 1
 
 
-RUN_ENTRIES = ("bag", "logs", "jump_analysis.png")  # what a run leaves in its --out-dir
+RUN_ENTRIES = ("bag", "logs", "jump_analysis.png", "jump_filmstrip.png")  # a run's --out-dir
 OUT_DIR_HINT = ("nothing was started and nothing in it was changed; give --out-dir a directory "
                 "that does not exist yet (or an empty one), or leave --out-dir out for a new "
                 "runs/<UTC time>")
@@ -527,12 +555,22 @@ def claim_out_dir(out_dir: Path) -> str:
 
 
 def analyse(bag_dir: Path, out_dir: Path) -> int:
+    """The analysis plot and the filmstrip of the run; a filmstrip that cannot be rendered
+    (no MuJoCo or OSMesa here) is a warning: the jump and its report stand."""
+    from evrr_control.analysis.analyze_cli import EXIT_FILMSTRIP, FILMSTRIP_NAME
     from evrr_control.analysis.analyze_cli import main as analyze_main
 
-    png = out_dir / "jump_analysis.png"
-    code = analyze_main([str(bag_dir), "--png", str(png)])
+    png, film = out_dir / "jump_analysis.png", out_dir / FILMSTRIP_NAME
+    code = analyze_main([str(bag_dir), "--png", str(png), "--filmstrip", str(film)])
+    made = code == 0
+    if code == EXIT_FILMSTRIP:
+        print("[evrr_jump] warning: no filmstrip (the reason above); the jump, its report and "
+              "the plot are complete", file=sys.stderr, flush=True)
+        code = 0
     if code == 0:
         print(f"[evrr_jump] plot: {png}", flush=True)
+    if made:
+        print(f"[evrr_jump] filmstrip: {film}", flush=True)
     return code
 
 

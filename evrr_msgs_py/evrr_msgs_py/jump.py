@@ -104,6 +104,14 @@ class JumpReport:
     Every numeric field is a value keyed by its name (units in the name); phase durations
     are keyed 'phase_s.<phase>'. complete=False with 'missing' naming what was not seen;
     'clock' says whether the run was on real time or the lockstep simulation clock.
+
+    Jump height three ways (evrr_model.md §10), all *predicted* by the monitor from the
+    encoder (the CoM ballistic from its take-off state, the leg's pose in flight from q2):
+    estimated_height_m is (a), the paper's H, the CoM apex above its straight-leg height;
+    predicted_torso_rise_m is (b), the torso's apex above its crouched start (the burst);
+    predicted_foot_clearance_m is (c), the foot's apex above the ground. Measured apexes come
+    only from a simulation's ground truth (`analyze` of a bag with /evrr/sim_truth). A report
+    without a key (an older bag) reads it as NaN.
     """
 
     peak_joint_torque_nm: float = math.nan
@@ -118,6 +126,9 @@ class JumpReport:
     complete: bool = False
     missing: str = ""
     clock: str = ""  # the run's clock: realtime | lockstep ('' = not said)
+    # Added after the fields above (positional construction keeps its meaning).
+    predicted_torso_rise_m: float = math.nan
+    predicted_foot_clearance_m: float = math.nan
 
     def numeric_items(self) -> list[tuple[str, float]]:
         return [

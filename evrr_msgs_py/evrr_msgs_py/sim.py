@@ -16,8 +16,9 @@ SIM_TRUTH_FIELDS = ("q2", "q2_dot", "com_height", "com_velocity", "hip_height", 
 class SimTruth:
     """/evrr/sim_truth, sensor_msgs/JointState used as a stamped named-value record:
     name = SIM_TRUTH_FIELDS, position = the values. Units: q2 [rad], q2_dot [rad/s],
-    com_height / hip_height [m] above the ankle, com_velocity [m/s], ground_force [N],
-    in_contact 1.0/0.0."""
+    com_height / hip_height [m] above the ground (the ankle's level in stance; in flight the
+    ankle is hip_height - h(q2) above it, h the leg's hip-over-ankle height), com_velocity
+    [m/s], ground_force [N], in_contact 1.0/0.0."""
 
     stamp_ns: int
     q2: float

@@ -74,7 +74,8 @@ COM_VELOCITY = TopicSpec(
 )
 JUMP_REPORT = TopicSpec(
     f"{NAMESPACE}/jump_report", DiagnosticStatus, qos.LATCHED_SINGLE, jump.JumpReport, "monitor",
-    "per-jump report: peaks, take-off, estimated height, phase durations (latched)",
+    "per-jump report: peaks, take-off, the jump height three ways (predicted), phase "
+    "durations (latched)",
 )
 SIM_TRUTH = TopicSpec(
     f"{NAMESPACE}/sim_truth", JointState, qos.STATE_STREAM, sim.SimTruth, "driver_node (sim)",

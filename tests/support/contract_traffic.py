@@ -66,7 +66,8 @@ def sample_value(spec: topics.TopicSpec, n: int) -> Any:
     if contract is JointPower:
         return JointPower(float(n))
     if contract is JumpReport:
-        return JumpReport(float(n), x, x, x, x, x, x, x, {"burst": x}, True, "")
+        return JumpReport(float(n), x, x, x, x, x, x, x, {"burst": x}, True, "", "lockstep", x,
+                          x)
     if contract is SimTruth:
         return SimTruth(t, x, x, x, x, x, x, n % 2 == 0)
     if contract is LockstepPermit:

@@ -5,7 +5,9 @@ velocity are computed again from /evrr/motor_state (motor angle, speed, Iq actua
 knee the bag was recorded with (the monitor stores its model.* parameters in the bag's
 custom_data 'evrr.model_parameters'; a params file overrides them; the presets otherwise), and
 the jump report is rebuilt from those samples and /evrr/jump_phase. The recorded knee state and
-report, when present, are compared with the recomputation.
+report, when present, are compared with the recomputation. The jump height is given three ways
+(evrr_control.monitor.heights): predicted from the take-off state, and measured from the
+simulated ground truth when the bag has /evrr/sim_truth.
 """
 
 from __future__ import annotations
@@ -24,11 +26,13 @@ from evrr_msgs_py.jump import JumpPhase, JumpReport, PhaseTransition
 from evrr_msgs_py.knee import KneeState
 from evrr_msgs_py.params import ParameterConfigError
 from evrr_msgs_py.params_file import load_params_file
+from evrr_msgs_py.sim import SimTruth
 
 from evrr_msgs_py import topics
 
 from ..model.motor import rad_s_to_rpm
 from ..monitor.formulas import DEFAULT_MIN_RATIO, KneeMonitorModel, KneeSample
+from ..monitor.heights import LABELS, Heights, measure_heights
 from ..monitor.report import JumpReportBuilder, PhaseInterval, Takeoff
 from ..platform_params import MODEL_PARAM_SPECS, PREFIX, Platform, build_platform
 from .bag_reader import Bag
@@ -77,6 +81,9 @@ class JumpAnalysis:
     recorded_report: JumpReport | None = None
     knee_check: KneeStateCheck = field(default_factory=KneeStateCheck)
     clock: str = ""  # the run's clock as the recorder wrote it (evrr.clock): '' = not said
+    predicted: Heights = field(default_factory=Heights)  # from the take-off state (encoder)
+    truth: dict[str, np.ndarray] | None = None  # /evrr/sim_truth: stamp_ns and its fields
+    measured: Heights | None = None  # the apexes in the truth (None: no /evrr/sim_truth)
 
     @property
     def complete(self) -> bool:
@@ -218,6 +225,39 @@ def _knee_check(bag: Bag, series: dict[str, np.ndarray]) -> KneeStateCheck:
     return check
 
 
+def _sim_truth(bag: Bag) -> tuple[dict[str, np.ndarray] | None, int]:
+    """/evrr/sim_truth as arrays sorted by stamp (None: none in the bag), and how many
+    messages do not fit the contract."""
+    rows, bad = [], 0
+    for _, msg in bag.get(topics.SIM_TRUTH.name):
+        try:
+            rows.append(SimTruth.from_msg(msg))
+        except (ContractError, AttributeError, TypeError, ValueError):
+            bad += 1
+    if not rows:
+        return None, bad
+    rows.sort(key=lambda t: t.stamp_ns)
+    out = {"stamp_ns": np.array([t.stamp_ns for t in rows], dtype=np.int64),
+           "in_contact": np.array([t.in_contact for t in rows], dtype=bool)}
+    for name in ("q2", "q2_dot", "com_height", "com_velocity", "hip_height", "ground_force"):
+        out[name] = np.array([getattr(t, name) for t in rows], dtype=float)
+    return out, bad
+
+
+def _measured(truth: dict[str, np.ndarray] | None, platform: Platform,
+              transitions: list[PhaseTransition]) -> Heights | None:
+    """The apexes of the last jump in the truth: from its burst to the next done/fault."""
+    if truth is None:
+        return None
+    bursts = [i for i, t in enumerate(transitions) if t.phase == JumpPhase.BURST]
+    start = transitions[bursts[-1]].stamp_ns if bursts else None
+    later = transitions[bursts[-1] + 1:] if bursts else []
+    end = next((t.stamp_ns for t in later if t.phase in (JumpPhase.DONE, JumpPhase.FAULT)),
+               None)
+    return measure_heights(platform.leg, truth["stamp_ns"], truth["q2"], truth["com_height"],
+                           truth["hip_height"], truth["in_contact"], start, end)
+
+
 def analyse(bag: Bag, platform: Platform, model_source: str = "",
             min_ratio: float = DEFAULT_MIN_RATIO) -> JumpAnalysis:
     model = KneeMonitorModel(platform.transmission, platform.leg, platform.kt,
@@ -259,6 +299,9 @@ def analyse(bag: Bag, platform: Platform, model_source: str = "",
         else:
             builder.add_sample(KneeSample(stamp, *(float(series[f][item]) for f in fields)))
     report = builder.build()
+    truth, bad_truth = _sim_truth(bag)
+    if bad_truth:
+        problems.append(f"{bad_truth} sim_truth message(s) do not fit the contract")
     if missing:
         report.complete = False
         note = "missing topic(s): " + ", ".join(missing)
@@ -275,6 +318,8 @@ def analyse(bag: Bag, platform: Platform, model_source: str = "",
         missing_topics=missing, problems=problems, stats=_sample_stats(stamps),
         recorded_report=_recorded_report(bag), knee_check=_knee_check(bag, series),
         clock=bag.raw.custom_data.get(CLOCK_KEY, ""),
+        predicted=builder.heights(), truth=truth,
+        measured=_measured(truth, platform, transitions),
     )
 
 
@@ -308,6 +353,7 @@ def format_analysis(a: JumpAnalysis) -> str:
     lines += [f"  {name:<28} {value:>14} {unit}" for name, value, unit in rows]
     for phase, dur in r.phase_durations_s.items():
         lines.append(f"  time in {phase:<20} {dur:>14.4f} s")
+    lines += format_heights(a)
     if a.knee_check.matched:
         lines.append(f"  recorded knee_state vs recomputed: {a.knee_check.matched} samples, max "
                      f"|d tau_J| = {a.knee_check.max_abs_tau_diff_nm:.3g} N m, max |d q2| = "
@@ -315,12 +361,38 @@ def format_analysis(a: JumpAnalysis) -> str:
     if a.recorded_report is not None:
         rec = a.recorded_report
         lines.append(f"  monitor's recorded report: {'complete' if rec.complete else 'partial'}"
-                     f", H = {_fmt(rec.estimated_height_m)} m, peak tau_J = "
+                     f", H = {_fmt(rec.estimated_height_m)} m, torso rise "
+                     f"{_fmt(rec.predicted_torso_rise_m)} m, foot clearance "
+                     f"{_fmt(rec.predicted_foot_clearance_m)} m (predicted), peak tau_J = "
                      f"{_fmt(rec.peak_joint_torque_nm)} N m")
     for p in a.problems:
         lines.append(f"  note: {p}")
     lines.append("  report: complete" if a.complete else f"  PARTIAL report: {r.missing}")
     return "\n".join(lines)
+
+
+def format_heights(a: JumpAnalysis) -> list[str]:
+    """The jump height three ways, predicted beside measured (evrr_model.md §10)."""
+    m = a.measured
+    lines = [f"  jump height, three ways {'':<40} {'predicted':>10} {'measured':>10}"]
+    for key, label in LABELS.items():
+        measured = _fmt(getattr(m, key)) if m is not None else "n/a"
+        lines.append(f"  {label:<64} {_fmt(getattr(a.predicted, key)):>10} {measured:>10} m")
+    lines.append("    predicted: from the take-off state (the CoM ballistic, the leg's pose from "
+                 "the encoder)")
+    lines.append("    measured: " + ("the apexes in /evrr/sim_truth (the simulation's ground "
+                                     "truth)" if m is not None else
+                                     "n/a, no /evrr/sim_truth in the bag (a real run measures "
+                                     "its apexes outside this stack)"))
+    return lines
+
+
+def _heights_dict(h: Heights | None) -> dict[str, float | None] | None:
+    if h is None:
+        return None
+    return {k: (v if math.isfinite(v) else None) for k, v in
+            (("height_m", h.height_m), ("torso_rise_m", h.torso_rise_m),
+             ("foot_clearance_m", h.foot_clearance_m))}
 
 
 def analysis_json(a: JumpAnalysis) -> dict[str, Any]:
@@ -338,6 +410,8 @@ def analysis_json(a: JumpAnalysis) -> dict[str, Any]:
         "problems": a.problems,
         "report": {k: clean(v) for k, v in r.numeric_items()},
         "phase_durations_s": r.phase_durations_s,
+        "heights": {"predicted": _heights_dict(a.predicted), "measured": _heights_dict(a.measured),
+                    "measured_from": topics.SIM_TRUTH.name if a.measured is not None else None},
         "jumps": a.jumps,
         "samples": {k: clean(v) for k, v in vars(a.stats).items()},
         "knee_state_check": {k: clean(v) for k, v in vars(a.knee_check).items()},

@@ -46,7 +46,8 @@ ACK_TIMEOUT_S = 5.0  # per topic, at exit: the readers' acknowledgement of every
 class ReplayStats:
     published: int = 0
     max_late_s: float = 0.0
-    wall_s: float = 0.0
+    wall_s: float = 0.0  # first publish's due time to the last publish
+    schedule_s: float = 0.0  # the recorded span scaled by 1/rate: when the last one was due
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -218,6 +219,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     return
                 start = time.monotonic()
                 t_first = messages[0].log_time_ns if messages else 0
+                if messages:
+                    stats.schedule_s = (messages[-1].log_time_ns - t_first) * 1e-9 / args.rate
                 for m in messages:
                     due = start + (m.log_time_ns - t_first) * 1e-9 / args.rate
                     wait = due - time.monotonic()
@@ -246,8 +249,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                           f"within {ACK_TIMEOUT_S:g} s", file=sys.stderr, flush=True)
 
     code = run_node(ReplayNode, ["replay", *ros_args])
-    print(f"published {stats.published} of {len(messages)} messages in {stats.wall_s:.3f} s "
-          f"(latest {stats.max_late_s * 1e3:.2f} ms behind schedule)", flush=True)
+    # Never early (each message waits for its due time), so wall >= schedule on any load.
+    print(f"published {stats.published} of {len(messages)} messages in {stats.wall_s:.6f} s "
+          f"on a schedule of {stats.schedule_s:.6f} s (latest {stats.max_late_s * 1e3:.2f} ms "
+          "behind schedule)", flush=True)
     return code
 
 

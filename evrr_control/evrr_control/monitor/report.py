@@ -12,6 +12,8 @@ Windows and definitions:
   largest |omega_m|;
 - take-off is the controller's flight transition; its sample is the last one stamped at or
   before it; take-off time is counted from the start of the burst;
+- the jump height three ways (monitor.heights), predicted from that sample: (a) H, (b) the
+  torso's rise from its height at the burst's first sample, (c) the foot's clearance;
 - without any phase transition (a bag lacking /evrr/jump_phase) the whole record is the
   window and take-off is estimated from the kinematics: after the CoM-velocity peak, the first
   sample where the CoM decelerates at g or more (ground reaction force reaches zero);
@@ -30,6 +32,7 @@ import numpy as np
 from evrr_msgs_py.jump import JumpPhase, JumpReport, PhaseTransition
 
 from .formulas import KneeMonitorModel, KneeSample, rpm
+from .heights import Heights, predict_heights
 
 TERMINAL_PHASES = frozenset({JumpPhase.DONE, JumpPhase.FAULT})
 NS = 1e-9
@@ -189,6 +192,10 @@ class JumpReportBuilder:
             if math.isfinite(takeoff.com_velocity) and math.isfinite(takeoff.q2):
                 report.estimated_height_m = self.model.height_at_takeoff(
                     takeoff.q2, takeoff.com_velocity)
+                heights = self.predicted_heights(data, takeoff, t_start,
+                                                 report.estimated_height_m)
+                report.predicted_torso_rise_m = heights.torso_rise_m
+                report.predicted_foot_clearance_m = heights.foot_clearance_m
             if takeoff.source != "controller":
                 missing.append(f"take-off from the {takeoff.source}")
 
@@ -199,6 +206,27 @@ class JumpReportBuilder:
 
     def takeoff(self) -> Takeoff | None:
         return self._window(self.arrays(), [])[1]
+
+    def heights(self) -> Heights:
+        """The predicted heights with their apex stamps (the report holds the values)."""
+        data = self.arrays()
+        _, takeoff, t_start = self._window(data, [])
+        if takeoff is None or not (math.isfinite(takeoff.com_velocity)
+                                   and math.isfinite(takeoff.q2)):
+            return Heights()
+        h = self.model.height_at_takeoff(takeoff.q2, takeoff.com_velocity)
+        return self.predicted_heights(data, takeoff, t_start, h)
+
+    def predicted_heights(self, data: dict[str, np.ndarray], takeoff: Takeoff,
+                          t_start: int | None, height_m: float) -> Heights:
+        """The three heights predicted from the take-off state (monitor.heights)."""
+        stamps = data["stamp_ns"]
+        i_to = int(np.searchsorted(stamps, takeoff.stamp_ns, side="right")) - 1
+        if i_to < 0 or stamps[i_to] != takeoff.stamp_ns:
+            return Heights(height_m=height_m)
+        i_start = None if t_start is None else int(np.searchsorted(stamps, t_start))
+        return predict_heights(self.model.leg, self.model.g, stamps, data["q2"], i_start, i_to,
+                               takeoff.com_velocity, height_m)
 
     # -- internals --------------------------------------------------------------------------
     def _phase_durations(self, last_ns: int | None) -> dict[str, float]:
