@@ -10,9 +10,20 @@ driver_node:
     # active: commands taken (the drive still powers only on an explicit enable).
     autostart: active               # unconfigured | inactive | active
     backend: sim                    # sim | canopen
+    # Axes: the backend's drives on one bus (one SYNC per period), in bus and message order.
+    # Each is the joint '<axis>_motor' on /evrr/motor_state and /evrr/current_command and the
+    # status 'evrr/<axis>_drive' on /evrr/drive_status; a fault of any axis safe-stops all. The
+    # composed jump controller drives the first (keep 'knee' first); the others only by
+    # /evrr/current_command (zero current until commanded). One axis 'knee': the messages of a
+    # one-knee driver, byte for byte.
+    axes: ['knee']                  # names [a-z][a-z0-9_]*, each once
+    # Per-axis values, in axes order: one value per axis; an element 0 (and the default [0.0])
+    # takes the scalar parameter named (iq_limit_a, sim.q2_0) for that axis.
+    axes.iq_limit_a: [0.0]          # A, each in [0.1, model.motor.iq_peak]; 0 = iq_limit_a
+    axes.sim.q2_0: [0.0]            # rad, each in [-pi, 0]; 0 = sim.q2_0 (sim and canopen.emulate)
     control_rate_hz: 1000           # [100, 2000] Hz; the drive's and the plant's period
     watchdog_ms: 5.0                # [1, 100] ms without a fresh command (stream started, drive enabled) -> zero current, then quick stop
-    iq_limit_a: 92.0                # [0.1, model.motor.iq_peak] A; commands beyond +-iq_limit_a are clamped, counted and warned (1/s)
+    iq_limit_a: 92.0                # [0.1, model.motor.iq_peak] A, every axis (unless axes.iq_limit_a); commands beyond +-iq_limit_a are clamped, counted and warned (1/s)
     command_nan_policy: safe_stop   # NaN/inf command: safe_stop | reject (drop, count; previous stays in force)
     command_max_age_cycles: 1       # [1, 63]; 1 = only a command answering the previous cycle's state is applied, older ones are counted late and dropped
     sched_priority: 50              # [0, 99] SCHED_FIFO priority of the loop thread; 0 = don't ask; warns if not permitted
@@ -34,7 +45,7 @@ driver_node:
     lockstep.real_time_factor: 0.0  # [0, 1000] simulated s per wall s at most; 0 = as fast as the participants allow
 
     # sim backend: the simulated Elmo drive on the model's plant (evrr_drivers.sim.SimElmoConfig)
-    sim.q2_0: -2.27                 # [-pi, 0] rad initial knee angle (0 = straight)
+    sim.q2_0: -2.27                 # [-pi, 0] rad initial knee angle (0 = straight), every axis (unless axes.sim.q2_0)
     sim.q2_dot_0: 0.0               # rad/s initial knee speed
     sim.current_loop_tau: 0.0003    # s, current-loop first-order lag
     sim.rated_current: 30.0         # A, 0x6075 (per-mille base of target torque / current actual)
@@ -54,7 +65,7 @@ driver_node:
     canopen.interface: socketcan    # python-can interface: socketcan, pcan, kvaser, virtual, ...
     canopen.channel: can0           # socketcan: can0; pcan: PCAN_USBBUS1; virtual: any name
     canopen.bitrate: 1000000        # bit/s
-    canopen.node_id: 1              # [1, 127]
+    canopen.node_ids: [1]           # one per axis, in axes order, each in [1, 127] and once
     canopen.sdo_timeout_s: 0.3      # s per SDO during set-up
     canopen.reply_fraction: 0.8     # TPDO deadline after SYNC, fraction of the period
     canopen.max_missed_cycles: 10   # periods without fresh TPDOs -> DISCONNECTED

@@ -1,6 +1,7 @@
-"""Smoke tests of the benchmark runners: bench_pipeline's quickest real run (both forms, ~25 s)
-and run_all on its quickest benchmark, their JSON keys and invariants, and the failure paths
-(bad arguments, a benchmark that fails or writes no JSON)."""
+"""Smoke tests of the benchmark runners: bench_pipeline's quickest real run (both forms, ~25 s),
+bench_axes' (a few seconds) and run_all on its quickest benchmark, their JSON keys and
+invariants (counts and structure, never timing bands: the machine's load is not ours), and the
+failure paths (every benchmark's bad arguments, a benchmark that fails or writes no JSON)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.benchmarks import bench_pipeline, run_all
+from tests.benchmarks import (
+    bench_axes,
+    bench_design,
+    bench_driver_loop,
+    bench_mujoco,
+    bench_pipeline,
+    bench_transport,
+    readme_tables,
+    run_all,
+)
 from tests.support.ros_processes import REPO_ROOT, ros_env
 
 FORM_NODES = {"composed": {"jump_pipeline", "monitor"},
@@ -103,6 +113,59 @@ def test_bench_pipeline_quick_run_writes_the_documented_json(tmp_path: Path, ros
     assert doc["recommendation"]["form"] in bench_pipeline.FORMS
 
 
+def _check_percentiles(block: dict, keys: tuple[str, ...] = ("p50", "p99", "p999", "max")):
+    values = [block[k] for k in keys]
+    assert all(_finite(v) and v >= 0 for v in values), block
+    assert values == sorted(values), block
+
+
+@pytest.mark.parametrize("cycle", ["default", "direct"])
+def test_bench_axes_quick_run_writes_the_documented_json(cycle: str, tmp_path: Path,
+                                                         ros_domain: int):
+    out = tmp_path / "bench_axes.json"
+    axes, seconds, rate = [1, 3], 0.3, 1000
+    form = [] if cycle == "default" else ["--cycle", cycle]
+    done = _run(["tests.benchmarks.bench_axes", "--axes", ",".join(map(str, axes)),
+                 "--seconds", str(seconds), "--chunk-s", "0.1", "--out", str(out),
+                 "--domain", str(ros_domain), *form], ros_domain, timeout=120)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    cycles = round(seconds * rate)
+    assert doc["benchmark"] == "bench_axes" and doc["axes"] == axes
+    assert doc["rate_hz"] == rate and doc["cycles_per_variant"] == cycles
+    # the driver's own N-axis cycle wherever evrr_drivers has it
+    driver = bench_axes.driver_cycle_takes_axes() and cycle == "default"
+    assert doc["cycle"]["form"] == ("DriverCycle" if driver else "direct")
+    # Every variant runs exactly its cycles, however late (an overrun delays, never drops).
+    assert doc["bare"]["cycles"] == cycles
+    _check_percentiles(doc["bare"]["work_us"])
+    assert [v["axes"] for v in doc["variants"]] == axes
+    for v in doc["variants"]:
+        n = v["axes"]
+        # DriverCycle: one motor state naming every axis; direct: one per axis
+        assert v["messages_per_cycle"] == (1 if driver else n)
+        assert v["cycles"] == cycles and v["messages_published"] == cycles * (1 if driver else n)
+        # The enable sequence and the 1 A command are counted in cycles: no load changes them.
+        assert v["drive_states_at_end"] == {"OPERATION_ENABLED": n}, v
+        for key in ("work_us", "lateness_us"):
+            _check_percentiles(v[key])
+        assert v["work_us"]["p50"] > 0
+        assert isinstance(v["overruns"], int) and 0 <= v["overruns"] <= cycles
+        assert isinstance(v["skipped_cycles"], int) and v["skipped_cycles"] >= 0
+        a, c = v["per_axis"], v["cycle_us_mean"]
+        assert _finite(a["cpu_percent_of_one_core"])
+        assert a["exchange_us_mean"] > 0 and a["publish_us_mean"] > 0
+        assert c["exchange"] > 0 and c["state_publish"] > 0 and _finite(c["other"])
+        assert set(v["vs_bare"]) >= {"lateness_p99_ratio", "overrun_ratio", "work_p99_ratio"}
+    sub = doc["subscriber"]
+    assert sub["topics"] == (1 if driver else max(axes))
+    published = sum(v["messages_published"] for v in doc["variants"])
+    assert sub["messages_received"] is None or 0 <= sub["messages_received"] <= published
+    # 14 axes not measured: no goal verdict made up
+    assert doc["goal"]["axes"] == bench_axes.GOAL_AXES and doc["goal"]["met"] is None
+    assert isinstance(run_all.summary_axes(doc), str)
+
+
 def test_run_all_quick_collects_a_benchmark_json(tmp_path: Path, ros_domain: int):
     base = min(ros_domain, run_all.DOMAIN_ID_MAX - 3)
     done = _run(["tests.benchmarks.run_all", "--quick", "--only", "bench_design", "--out-dir",
@@ -172,6 +235,51 @@ def test_run_all_rejects_bad_arguments(argv: list[str], tmp_path: Path):
     with pytest.raises(SystemExit) as exc:
         run_all.main([*argv, "--out-dir", str(tmp_path)])
     assert exc.value.code == 2
+
+
+# Every benchmark refuses a count, rate or duration out of range before it runs: exit 2 with a
+# message naming the option and the allowed range (argparse only, no benchmark starts).
+BAD_INPUT = [
+    (bench_transport, ["--seconds", "0"]), (bench_transport, ["--seconds", "-1"]),
+    (bench_transport, ["--rate", "0"]), (bench_transport, ["--repeats", "0"]),
+    (bench_transport, ["--domain", "233"]),
+    (bench_design, ["--reference-designs", "0"]), (bench_design, ["--repeat", "0"]),
+    (bench_design, ["--repeat", "-2"]),
+    (bench_driver_loop, ["--seconds", "0"]), (bench_driver_loop, ["--chunk-s", "-0.5"]),
+    (bench_driver_loop, ["--seconds", "nan"]), (bench_driver_loop, ["--sched-priority", "100"]),
+    (bench_pipeline, ["--seconds", "0"]), (bench_pipeline, ["--repeats", "0"]),
+    (bench_pipeline, ["--attempts", "0"]),
+    (bench_mujoco, ["--bursts", "0"]), (bench_mujoco, ["--repeat", "0"]),
+    (bench_mujoco, ["--substeps", "0"]), (bench_mujoco, ["--substeps", "5,x"]),
+    (bench_axes, ["--axes", "0"]), (bench_axes, ["--axes", "-1"]),
+    (bench_axes, ["--axes", "1,0,4"]), (bench_axes, ["--axes", ","]),
+    (bench_axes, ["--axes", "4,4"]), (bench_axes, ["--seconds", "0"]),
+    (bench_axes, ["--chunk-s", "0"]), (bench_axes, ["--rate", "0"]),
+    (bench_axes, ["--rate", "-1000"]), (bench_axes, ["--seconds", "inf"]),
+]
+
+
+@pytest.mark.parametrize(("module", "argv"), BAD_INPUT,
+                         ids=[f"{m.__name__.rsplit('.', 1)[1]}:{' '.join(a)}" for m, a in BAD_INPUT])
+def test_benchmarks_refuse_bad_input_naming_the_option(module, argv: list[str], capsys):
+    with pytest.raises(SystemExit) as exc:
+        module.parse_args(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {argv[0]}" in err and "allowed" in err, err
+
+
+def test_every_benchmark_has_a_bad_input_case():
+    covered = {m.__name__.rsplit(".", 1)[1] for m, _ in BAD_INPUT}
+    assert covered == {b.name for b in run_all.BENCHMARKS}
+
+
+def test_summaries_read_the_published_json():
+    """run_all's one-liners on the published snapshot: every key they read is there."""
+    for bench in run_all.BENCHMARKS:
+        doc = json.loads((readme_tables.PUBLISHED_DIR / f"{bench.name}.json").read_text())
+        line = bench.summary(doc)
+        assert line and "n/a" not in line.split(";")[0], (bench.name, line)
 
 
 @pytest.mark.parametrize("argv", [["--forms", "composed,bogus"], ["--seconds", "0"],

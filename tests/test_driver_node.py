@@ -1121,7 +1121,7 @@ def test_executor_choice_follows_rclpy_precedence(tmp_path, monkeypatch):
 # =============================================================================================
 BAD_CONFIGS = [
     ({"backend": "ethercat"}, "backend"),
-    ({"backend": "canopen", "canopen.node_id": 200}, "canopen.node_id"),
+    ({"backend": "canopen", "canopen.node_ids": [200]}, "canopen.node_ids"),
     ({"control_rate_hz": 5000}, "control_rate_hz"),
     ({"watchdog_ms": 0.5}, "watchdog_ms"),
     ({"control_rate_hz": 100, "watchdog_ms": 5.0}, "watchdog_ms"),

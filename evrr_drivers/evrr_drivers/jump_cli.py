@@ -200,7 +200,7 @@ class Operator(Node):
 
 def format_report(report: JumpReport, backend: str = "sim") -> str:
     # The sim backend simulates the platform; the canopen backend may drive the real one.
-    run = "simulated" if backend == "sim" else "this run"
+    run = "simulated" if backend in ("sim", "mujoco") else "this run"
     clock = {"lockstep": ", lockstep clock (simulation time)",
              "realtime": ", real-time clock"}.get(report.clock, "")
     lines = ["", f"Jump report (1-DOF platform, {backend} backend{clock})",
@@ -252,9 +252,9 @@ exit codes:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="evrr_jump", description=__doc__, epilog=EPILOG,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--backend", choices=("sim", "canopen"), default="sim",
-                        help="drive backend: sim (the simulated Elmo on the platform model) or "
-                        "canopen (a real Elmo on can0, driver_node's canopen.* parameters; "
+    parser.add_argument("--backend", choices=("sim", "mujoco", "canopen"), default="sim",
+                        help="drive backend: sim (the simulated Elmo on the platform model), "
+                        "mujoco (the same simulated Elmo on MuJoCo's physics) or canopen (a real Elmo on can0, driver_node's canopen.* parameters; "
                         "add --set driver_node:canopen.emulate=true for the emulated one) "
                         "(default: %(default)s)")
     parser.add_argument("--pipeline", choices=PIPELINE_FORMS, default="composed",

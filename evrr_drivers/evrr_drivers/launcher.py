@@ -187,9 +187,9 @@ def main(argv: list[str] | None = None) -> int:
         "until a node exits; the drive stays disabled until a jump is\ncommanded (below).",
         epilog=LAUNCH_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--backend", choices=("sim", "canopen"), default="sim",
-                        help="drive backend: sim (the simulated Elmo on the platform model) or "
-                        "canopen (a real Elmo on can0; --set driver_node:canopen.emulate=true "
+    parser.add_argument("--backend", choices=("sim", "mujoco", "canopen"), default="sim",
+                        help="drive backend: sim (the simulated Elmo on the platform model), "
+                        "mujoco (the same simulated Elmo on MuJoCo's physics) or canopen (a real Elmo on can0; --set driver_node:canopen.emulate=true "
                         "for the emulated one) (default: %(default)s)")
     parser.add_argument("--pipeline", choices=PIPELINE_FORMS, default="composed",
                         help="composed: jump_controller stepped inside driver_node's 1 kHz "

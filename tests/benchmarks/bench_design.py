@@ -37,6 +37,8 @@ from evrr_control.design.study import DEG, MM, load_study  # noqa: E402
 from evrr_control.model.takeoff import simulate_jump_scalar_reference  # noqa: E402
 from evrr_control.model.takeoff_batch import simulate_jump_batch  # noqa: E402
 
+from tests.benchmarks.cli_types import int_range, positive_int  # noqa: E402
+
 TARGET_RATIO = 50.0
 TARGET_STUDY_S = 60.0
 
@@ -129,14 +131,20 @@ def bench_study(study) -> dict:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("results/bench_design.json"))
     p.add_argument("--study", type=Path, default=REPO / "config" / "design_study_fullscale.yaml")
-    p.add_argument("--reference-designs", type=int, default=150)
-    p.add_argument("--repeat", type=int, default=3, help="best of N (interleaved) runs")
-    p.add_argument("--seed", type=int, default=0)
-    args = p.parse_args(argv)
+    p.add_argument("--reference-designs", type=positive_int(1_000_000), default=150,
+                   help="designs the scalar reference simulates (a sample of the grid)")
+    p.add_argument("--repeat", type=positive_int(100), default=3,
+                   help="best of N (interleaved) runs")
+    p.add_argument("--seed", type=int_range(0), default=0)
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
     study = load_study(args.study)
     throughput = bench_throughput(study, args.reference_designs, args.seed, args.repeat)
     full = bench_study(study)

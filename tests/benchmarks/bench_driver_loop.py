@@ -38,6 +38,8 @@ REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from tests.benchmarks.cli_types import domain_id, positive_float, sched_priority  # noqa: E402
+
 TARGET_P99_DELTA_US = 100.0
 TARGET_OVERRUN_RATIO = 2.0
 DEFAULT_DOMAIN = 36
@@ -260,33 +262,33 @@ def run(args: argparse.Namespace) -> dict:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=30.0,
+    parser.add_argument("--seconds", type=positive_float(3600.0), default=30.0,
                         help="measured seconds per variant (default 30)")
-    parser.add_argument("--chunk-s", type=float, default=2.0,
+    parser.add_argument("--chunk-s", type=positive_float(3600.0), default=2.0,
                         help="alternate the variants every this many seconds (default 2)")
     parser.add_argument("--out", type=Path, default=REPO / "results" / "bench_driver_loop.json")
-    parser.add_argument("--sched-priority", type=int, default=50,
+    parser.add_argument("--sched-priority", type=sched_priority(), default=50,
                         help="SCHED_FIFO priority of the loop thread (0: normal)")
-    parser.add_argument("--executor-sched-priority", type=int, default=40,
+    parser.add_argument("--executor-sched-priority", type=sched_priority(), default=40,
                         help="SCHED_FIFO priority of the process's other threads, as "
                              "driver_node's executor_sched_priority (0: normal)")
     parser.add_argument("--no-lock-memory", dest="lock_memory", action="store_false")
     parser.add_argument("--no-subscriber", dest="subscriber", action="store_false",
                         help="no subscriber process on MOTOR_STATE")
-    parser.add_argument("--domain", type=int, default=DEFAULT_DOMAIN,
+    parser.add_argument("--domain", type=domain_id(), default=DEFAULT_DOMAIN,
                         help=f"ROS_DOMAIN_ID for this run (default {DEFAULT_DOMAIN})")
     args = parser.parse_args(argv)
-    if args.seconds <= 0 or args.chunk_s <= 0:
-        parser.error("--seconds and --chunk-s must be > 0")
-    if not 0 <= args.sched_priority <= 99:
-        parser.error("--sched-priority must be in [0, 99]")
-    if args.executor_sched_priority and not 0 <= args.executor_sched_priority \
-            < max(args.sched_priority, 1):
-        parser.error("--executor-sched-priority must be below --sched-priority (or 0)")
-    if not 0 <= args.domain <= 232:
-        parser.error("--domain must be in [0, 232]")
+    if args.executor_sched_priority and args.executor_sched_priority \
+            >= max(args.sched_priority, 1):
+        parser.error(f"--executor-sched-priority {args.executor_sched_priority}: allowed 0 or "
+                     f"1..{max(args.sched_priority - 1, 0)} (below --sched-priority)")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
     result = run(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

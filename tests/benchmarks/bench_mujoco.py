@@ -36,6 +36,8 @@ from evrr_control.platform_params import default_platform  # noqa: E402
 from evrr_control.sim_mujoco.burst import run_burst  # noqa: E402
 from evrr_control.sim_mujoco.plant import DEFAULT_SUBSTEPS, MujocoPlant  # noqa: E402
 
+from tests.benchmarks.cli_types import int_list, positive_int  # noqa: E402
+
 Q2_0 = -2.27
 
 
@@ -68,20 +70,22 @@ def bare_mj_step_rate(plant: MujocoPlant, n: int = 20000) -> dict:
             "integrator": plant.integrator, "timestep_s": float(m.opt.timestep)}
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("results/bench_mujoco.json"))
-    p.add_argument("--bursts", type=int, default=3, help="bursts per run and engine")
-    p.add_argument("--repeat", type=int, default=3, help="best of N (interleaved) runs")
-    p.add_argument("--substeps", default=f"{DEFAULT_SUBSTEPS},10",
-                   help="MuJoCo substeps per 1 ms period to measure, comma-separated")
-    args = p.parse_args(argv)
-    try:
-        substeps = [int(s) for s in args.substeps.split(",") if s.strip()]
-    except ValueError:
-        p.error(f"--substeps {args.substeps!r}: comma-separated integers >= 1")
-    if args.bursts < 1 or args.repeat < 1 or not substeps or min(substeps) < 1:
-        p.error("--bursts, --repeat and --substeps must be >= 1")
+    p.add_argument("--bursts", type=positive_int(1000), default=3,
+                   help="bursts per run and engine")
+    p.add_argument("--repeat", type=positive_int(100), default=3,
+                   help="best of N (interleaved) runs")
+    p.add_argument("--substeps", type=int_list(1, 1000), default=(DEFAULT_SUBSTEPS, 10),
+                   help="MuJoCo substeps per 1 ms period to measure, comma-separated "
+                        f"(default {DEFAULT_SUBSTEPS},10)")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    substeps = list(args.substeps)
     import mujoco
 
     pf = default_platform()

@@ -88,7 +88,14 @@ REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from tests.support.ros_processes import DOMAIN_ID_MAX, NodeProcess, ros_env  # noqa: E402
+from tests.benchmarks.cli_types import (  # noqa: E402
+    domain_id,
+    float_range,
+    int_range,
+    positive_float,
+    sched_priority,
+)
+from tests.support.ros_processes import NodeProcess, ros_env  # noqa: E402
 
 FORMS = ("composed", "processes")
 BASELINE_FORM = "composed"
@@ -825,9 +832,12 @@ def compare(forms: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], dict[str,
            for f in ("composed", "processes")}
     best = min(key, key=key.get)
     other = "processes" if best == "composed" else "composed"
+    def p99(form: str) -> str:  # inf: the probe received no command of that form
+        return f"{key[form][1]:.0f} us" if math.isfinite(key[form][1]) else "not measured"
+
     why = (f"{best} vs {other}: missed commands {100 * key[best][0]:.3g} % vs "
-           f"{100 * key[other][0]:.3g} %; state->command p99 {key[best][1]:.0f} us vs "
-           f"{key[other][1]:.0f} us; faults {key[best][2]:.3g} vs {key[other][2]:.3g} per minute")
+           f"{100 * key[other][0]:.3g} %; state->command p99 {p99(best)} vs {p99(other)}; "
+           f"faults {key[best][2]:.3g} vs {key[other][2]:.3g} per minute")
     return ratios, {"form": best, "why": why}
 
 
@@ -849,25 +859,28 @@ def _json_safe(obj: Any) -> Any:
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("results/bench_pipeline.json"))
-    p.add_argument("--seconds", type=float, default=10.0,
+    p.add_argument("--seconds", type=float_range(0.2, 3600.0), default=10.0,
                    help="steady positioning hold in READY before the jump (window length)")
     p.add_argument("--forms", default=",".join(FORMS),
                    help=f"comma-separated subset of {', '.join(FORMS)}")
-    p.add_argument("--repeats", type=int, default=1, help="alternating runs per form")
+    p.add_argument("--repeats", type=int_range(1, 20), default=1,
+                   help="alternating runs per form")
     p.add_argument("--no-jump", dest="jump", action="store_false",
                    help="hold only: no 'start' at the end of the window")
-    p.add_argument("--domain", type=int,
+    p.add_argument("--domain", type=domain_id(),
                    default=int(os.environ.get("EVRR_BENCH_DOMAIN_ID", DEFAULT_DOMAIN)))
-    p.add_argument("--startup-timeout", type=float, default=30.0, help=argparse.SUPPRESS)
-    p.add_argument("--position-timeout", type=float, default=20.0, help=argparse.SUPPRESS)
-    p.add_argument("--jump-timeout", type=float, default=10.0, help=argparse.SUPPRESS)
-    p.add_argument("--attempts", type=int, default=2,
+    p.add_argument("--startup-timeout", type=positive_float(), default=30.0,
+                   help=argparse.SUPPRESS)
+    p.add_argument("--position-timeout", type=positive_float(), default=20.0,
+                   help=argparse.SUPPRESS)
+    p.add_argument("--jump-timeout", type=positive_float(), default=10.0, help=argparse.SUPPRESS)
+    p.add_argument("--attempts", type=int_range(1, 10), default=2,
                    help="starts of a form whose nodes do not come up (or die) before giving up")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="NODE:PARAM=VALUE",
                    help="parameter override for both forms, e.g. driver_node:watchdog_ms=20 "
                         "(default: the parameters files as shipped)")
-    p.add_argument("--rt-threads", type=int, default=0, metavar="PRIO",
+    p.add_argument("--rt-threads", type=sched_priority(), default=0, metavar="PRIO",
                    help="experiment: give every other thread of the driver and controller "
                         "processes SCHED_FIFO PRIO (below the loop's) once they are up; 0: off")
     p.add_argument("--keep-work", type=Path, default=None,
@@ -877,22 +890,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     bad = [f for f in args.form_list if f not in FORMS]
     if bad or not args.form_list:
         p.error(f"--forms {args.forms!r}: allowed a comma-separated subset of {', '.join(FORMS)}")
-    if not 0 <= args.domain <= DOMAIN_ID_MAX:
-        p.error(f"--domain {args.domain}: allowed 0..{DOMAIN_ID_MAX}")
-    if not (math.isfinite(args.seconds) and 0.2 <= args.seconds <= 3600):
-        p.error(f"--seconds {args.seconds}: allowed 0.2..3600")
     from evrr_drivers.bringup import parse_overrides
 
     try:
         args.extra = parse_overrides(args.overrides)
     except ValueError as exc:
         p.error(str(exc))
-    if not 0 <= args.rt_threads <= 99:
-        p.error(f"--rt-threads {args.rt_threads}: allowed 0..99")
-    if not 1 <= args.attempts <= 10:
-        p.error(f"--attempts {args.attempts}: allowed 1..10")
-    if not 1 <= args.repeats <= 20:
-        p.error(f"--repeats {args.repeats}: allowed 1..20")
     return args
 
 

@@ -29,6 +29,8 @@ import threading
 import time
 from pathlib import Path
 
+from tests.benchmarks.cli_types import domain_id, int_range, positive_float, positive_int
+
 EXECUTOR_KINDS = ("single", "multi", "events")
 SENDERS = ("timer", "thread")
 BASELINE = "process/single/thread"
@@ -267,28 +269,34 @@ def run_config(mode: str, executor: str, sender: str, args, work: Path) -> tuple
     return json.loads(rx_out.read_text()), json.loads(tx_out.read_text())["send_times_ns"]
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="results/bench_transport.json")
-    parser.add_argument("--seconds", type=float, default=3.0)
-    parser.add_argument("--rate", type=float, default=1000.0)
-    parser.add_argument("--repeats", type=int, default=2, help="interleaved runs per configuration")
-    parser.add_argument("--domain", type=int,
+    parser.add_argument("--seconds", type=positive_float(3600.0), default=3.0)
+    parser.add_argument("--rate", type=positive_float(100_000.0), default=1000.0, help="Hz")
+    parser.add_argument("--repeats", type=positive_int(100), default=2,
+                        help="interleaved runs per configuration")
+    parser.add_argument("--domain", type=domain_id(),
                         default=int(os.environ.get("EVRR_BENCH_DOMAIN_ID", "99")))
     parser.add_argument("--role", choices=("recv", "send", "inproc"), help=argparse.SUPPRESS)
     parser.add_argument("--executor", choices=EXECUTOR_KINDS, default="single",
                         help=argparse.SUPPRESS)
     parser.add_argument("--sender", choices=SENDERS, default="thread", help=argparse.SUPPRESS)
-    parser.add_argument("--count", type=int, default=0, help=argparse.SUPPRESS)
-    parser.add_argument("--timeout", type=float, default=60.0, help=argparse.SUPPRESS)
+    parser.add_argument("--count", type=int_range(0), default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--timeout", type=positive_float(), default=60.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if not args.role:
+        args.count = int(args.seconds * args.rate)
+        if args.count < 1:
+            parser.error(f"--seconds {args.seconds:g} x --rate {args.rate:g}: allowed a "
+                         "product >= 1 (at least one message)")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
     if args.role:
         return {"recv": role_recv, "send": role_send, "inproc": role_inproc}[args.role](args)
-    if not 0 <= args.domain <= 232:
-        parser.error(f"--domain {args.domain}: allowed 0..232")
-    if args.seconds <= 0 or args.rate <= 0 or args.repeats < 1:
-        parser.error("--seconds, --rate and --repeats must be > 0")
-    args.count = int(args.seconds * args.rate)
 
     import tempfile
 

@@ -1,7 +1,7 @@
 """Run every benchmark as its own process and collect their JSON.
 
 python -m tests.benchmarks.run_all [--quick] [--out-dir results] [--only NAME[,NAME...]]
-    [--domain-base N] [--timeout S]
+    [--domain-base N] [--timeout S] [--publish]
 
 (`ros2_ws/evrr bench [args]` runs this.) Benchmarks, in this order, each `python -m
 tests.benchmarks.<name> ... --out <out-dir>/<name>.json` with modest default durations, or the
@@ -13,12 +13,23 @@ shortest that still exercises everything with --quick:
   bench_driver_loop  driver cycle vs bare loop (if the module     10 s | 2 s
                      exists)
   bench_pipeline     whole pipeline, composed vs processes        10 s hold + jump | 1 s + jump
+  bench_axes         1, 4, 14 sim axes in one 1 kHz cycle vs      10 s per variant | 0.5 s
+                     bare loop
+  bench_mujoco       MuJoCo platform vs the project's plant       3 bursts, best of 3, 5 and
+                     (no ROS)                                     10 substeps | 1 burst, 5
 
 Each gets its own ROS_DOMAIN_ID (--domain-base + a fixed offset, default base
 $EVRR_BENCH_DOMAIN_ID or 180) and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST. Output of each
 goes to <out-dir>/logs/<name>.log; a one-line summary per benchmark is printed and
-<out-dir>/run_all.json lists them (ok, exit code, seconds, JSON path, summary). Exit status:
-0 if every benchmark exited 0 and wrote valid JSON, 1 otherwise, 2 for bad arguments.
+<out-dir>/run_all.json lists them (ok, exit code, seconds, JSON path, summary, the command,
+start time, load average before/after, git commit). Exit status: 0 if every benchmark exited 0
+and wrote valid JSON, 1 otherwise, 2 for bad arguments.
+
+--publish (only when every benchmark run was ok): copy their JSON to
+tests/benchmarks/published/ (index.json there: which run, commit, date and load each came
+from; a benchmark not run keeps its earlier snapshot) and rewrite the README's generated
+performance tables from that snapshot (tests/benchmarks/readme_tables.py; a test checks the
+README against it).
 """
 
 from __future__ import annotations
@@ -32,7 +43,8 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +93,26 @@ def summary_driver_loop(doc: dict) -> str:
             f"{_get(doc, 'bare', 'overruns', default='n/a')}")
 
 
+def summary_axes(doc: dict) -> str:
+    parts = [f"N={_get(v, 'axes')} work p50/p99 {_f(_get(v, 'work_us', 'p50'))}/"
+             f"{_f(_get(v, 'work_us', 'p99'))} us, CPU/axis "
+             f"{_f(_get(v, 'per_axis', 'cpu_percent_of_one_core'), '.1f')} %"
+             for v in _get(doc, "variants", default=[])]
+    goal = _get(doc, "goal", default={})
+    met = goal.get("met")
+    return ("; ".join(parts) + f" (bare p99 {_f(_get(doc, 'bare', 'work_us', 'p99'), '.1f')} us)"
+            + ("" if met is None else f"; goal N={goal.get('axes')} p99 < "
+               f"{_f(goal.get('work_p99_us_below'))} us {'met' if met else 'not met'}"))
+
+
+def summary_mujoco(doc: dict) -> str:
+    default = _get(doc, "comparison", "default_mujoco", default="mujoco_5")
+    plant, mj = _get(doc, "engines", "plant", default={}), _get(doc, "engines", default, default={})
+    return (f"plant {_f(plant.get('periods_per_cpu_s'))} periods/CPU-s (real-time x"
+            f"{_f(plant.get('real_time_factor_cpu'), '.2f')}), {default} "
+            f"{_f(mj.get('periods_per_cpu_s'))} (x{_f(mj.get('real_time_factor_cpu'), '.2f')})")
+
+
 def summary_pipeline(doc: dict) -> str:
     parts = []
     for form in ("composed", "processes"):
@@ -120,6 +152,10 @@ BENCHMARKS: tuple[Benchmark, ...] = (
     Benchmark("bench_driver_loop", ("--seconds", "10"), ("--seconds", "2", "--chunk-s", "1"), 3,
               summary_driver_loop),
     Benchmark("bench_pipeline", ("--seconds", "10"), ("--seconds", "1"), 0, summary_pipeline),
+    Benchmark("bench_axes", ("--seconds", "10"), ("--seconds", "0.5", "--chunk-s", "0.5"), 1,
+              summary_axes),
+    Benchmark("bench_mujoco", (), ("--bursts", "1", "--repeat", "1", "--substeps", "5"), None,
+              summary_mujoco),
 )
 BY_NAME = {b.name: b for b in BENCHMARKS}
 
@@ -148,6 +184,13 @@ class Outcome:
     json_path: str
     log_path: str
     summary: str
+    # where the numbers came from (the README's tables say it): the benchmark's own arguments,
+    # when it ran and the machine's load around it
+    command: str = ""
+    quick: bool = False
+    started_utc: str = ""
+    loadavg_before: list[float] = field(default_factory=list)
+    loadavg_after: list[float] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -184,6 +227,8 @@ def run_one(bench: Benchmark, quick: bool, out_dir: Path, domain_base: int,
         out_json.unlink()  # a stale file must not pass for this run's result
     cmd = argv or command_for(bench, quick, out_json, domain_base, out_dir)
     timeout = timeout_s or bench.timeout_s
+    started_utc = utc_now()
+    load_before = list(os.getloadavg())
     start = time.monotonic()
     with open(log, "wb") as out:
         out.write((" ".join(cmd) + "\n").encode())
@@ -220,7 +265,52 @@ def run_one(bench: Benchmark, quick: bool, out_dir: Path, domain_base: int,
         tail = _log_tail(log)
         summary = (f"FAILED (exit {code}{'; ' + problem if problem else ''}); see {log}"
                    + (f": {tail}" if tail else "") + (f"; {summary}" if summary else ""))
-    return Outcome(bench.name, ok, code, seconds, str(out_json), str(log), summary)
+    return Outcome(bench.name, ok, code, seconds, str(out_json), str(log), summary,
+                   command=shown_command(cmd), quick=quick, started_utc=started_utc,
+                   loadavg_before=load_before, loadavg_after=list(os.getloadavg()))
+
+
+def utc_now() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+
+
+def shown_command(cmd: Sequence[str]) -> str:
+    """The benchmark's command as a reader would type it: no interpreter path, no --out or
+    --domain (where this run put its file and which domain it took), and a generated quick
+    study named by its role."""
+    args = list(cmd[1:]) if cmd and cmd[0] == sys.executable else list(cmd)
+    shown: list[str] = ["python"] if cmd and cmd[0] == sys.executable else []
+    skip = False
+    for i, a in enumerate(args):
+        if skip:
+            skip = False
+            continue
+        if a in ("--out", "--domain"):
+            skip = True
+            continue
+        if i and args[i - 1] == "--study" and a.endswith(QUICK_STUDY_NAME):
+            a = "<a coarse copy of config/design_study_fullscale.yaml>"
+        shown.append(a)
+    return " ".join(shown)
+
+
+def _shown_path(path: Path) -> str:
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
+def git_state() -> dict[str, Any]:
+    """HEAD's short hash and whether the work tree differs from it (others' edits included)."""
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
+                                  timeout=30)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    commit = git("rev-parse", "--short", "HEAD")
+    status = git("status", "--porcelain")
+    return {"commit": commit, "dirty": bool(status) if status is not None else None}
 
 
 def _stop_group(proc: subprocess.Popen) -> None:
@@ -256,6 +346,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="ROS_DOMAIN_ID of the first benchmark; the others use base+1..base+3")
     p.add_argument("--timeout", type=float, default=None,
                    help="seconds per benchmark before it is stopped (default 1800)")
+    p.add_argument("--publish", action="store_true",
+                   help="after a run where every benchmark was ok: copy their JSON to "
+                        "tests/benchmarks/published/ and rewrite the README's tables")
     args = p.parse_args(argv)
     names = [n.strip() for n in args.only.split(",") if n.strip()]
     unknown = [n for n in names if n not in BY_NAME]
@@ -298,7 +391,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = {
         "benchmark": "run_all", "quick": args.quick, "wall_s": time.monotonic() - started,
         "loadavg_before": load_before, "loadavg_after": os.getloadavg(),
-        "cpus": os.cpu_count(), "domain_base": args.domain_base,
+        "cpus": os.cpu_count(), "domain_base": args.domain_base, "git": git_state(),
         "ok": all(o.ok for o in outcomes) and bool(outcomes),
         "benchmarks": [o.as_dict() for o in outcomes], "skipped": skipped,
     }
@@ -307,7 +400,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{len(outcomes) - len(failed)}/{len(outcomes)} benchmarks ok"
           + (f"; failed: {', '.join(failed)}" if failed else "")
           + f"; results in {args.out_dir}/", flush=True)
-    return 0 if report["ok"] else 1
+    if not report["ok"]:
+        if args.publish:
+            print("not published: every benchmark of the run must be ok", flush=True)
+        return 1
+    if args.publish:
+        from tests.benchmarks import readme_tables
+
+        changed = readme_tables.publish(report, readme_tables.PUBLISHED_DIR,
+                                        readme_tables.README)
+        tables = ("not rewritten (see above)" if changed is None
+                  else f"rewritten: {', '.join(changed)}" if changed else "unchanged")
+        print(f"published {', '.join(o.name for o in outcomes)} to "
+              f"{_shown_path(readme_tables.PUBLISHED_DIR)}/; README tables {tables}",
+              flush=True)
+    return 0
 
 
 if __name__ == "__main__":

@@ -6,7 +6,10 @@ from importlib import import_module
 from typing import Any
 
 _WHERE = {
+    "CanopenAxes": ".backend",
+    "CanopenAxis": ".axis",
     "CanopenDrive": ".backend",
+    "EmulatedBus": ".emulated_slave",
     "PdoStats": ".backend",
     "CANOPEN_PARAM_SPECS": ".config",
     "CanopenConfig": ".config",

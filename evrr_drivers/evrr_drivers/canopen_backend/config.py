@@ -41,7 +41,10 @@ CANOPEN_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec("canopen.channel", "can0",
               "python-can channel (socketcan: can0; pcan: PCAN_USBBUS1; virtual: any name)"),
     ParamSpec("canopen.bitrate", 1_000_000, "CAN bit rate", "bit/s", min=10_000, max=1_000_000),
-    ParamSpec("canopen.node_id", 1, "CANopen node id of the Elmo drive", min=1, max=127),
+    # (min/max: each element's range, checked by the driver's configuration; shown in the table)
+    ParamSpec("canopen.node_ids", [1],
+              "CANopen node id of each axis's Elmo drive, in axes order: one per axis, each "
+              "once (all on one bus, one SYNC)", min=1, max=127),
     ParamSpec("canopen.sdo_timeout_s", 0.3,
               "time the drive has to answer one SDO request during set-up", "s",
               min=0.005, max=10.0),
@@ -61,7 +64,13 @@ CANOPEN_PARAM_SPECS: list[ParamSpec] = [
               "virtual bus instead of opening a CAN adapter"),
 ]
 
-_BY_NAME = {spec.name: spec for spec in CANOPEN_PARAM_SPECS}
+NODE_IDS_PARAM = "canopen.node_ids"
+NODE_ID_KEY = "canopen.node_id"  # one drive's node id (CanopenConfig.node_id)
+NODE_ID_RANGE = (1, 127)
+# The drive-level table: the node parameter 'canopen.node_ids' is one 'canopen.node_id' per axis.
+_BY_NAME = {spec.name: spec for spec in CANOPEN_PARAM_SPECS if spec.name != NODE_IDS_PARAM}
+_BY_NAME[NODE_ID_KEY] = ParamSpec(NODE_ID_KEY, 1, "CANopen node id of the Elmo drive",
+                                  min=NODE_ID_RANGE[0], max=NODE_ID_RANGE[1])
 
 
 @dataclass(frozen=True)

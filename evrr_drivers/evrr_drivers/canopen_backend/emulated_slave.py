@@ -13,7 +13,9 @@ Protocol behaviour (CiA 301 as the master relies on it):
   and transmits every valid synchronous TPDO (transmission types 1..240: every n-th SYNC).
   The target is passed only in cyclic synchronous torque mode (0x6061 = 10), else zero.
 - EMCY on a new fault (error code 0x603F, error register 0x1001).
-Every callback runs in the slave's own python-can notifier thread.
+Every callback runs in the slave's own python-can notifier thread. Several slaves (one node id
+each, the N drives of one bus) can share one network (EmulatedBus): one bus end and one
+notifier thread for all of them, which take each SYNC in the order they were started.
 """
 
 from __future__ import annotations
@@ -102,8 +104,10 @@ class EmulatedElmoSlave:
     tests pass a modified one (an entry missing or read-only) to see the master's error.
     overrides: {(index, subindex): value} written into the object dictionary after the
     device's own values (e.g. a wrong 0x6075 for a units test). bus: an already-open
-    python-can bus (else one is opened from interface/channel/bitrate). on_sync(controlword,
-    target, result): called for every SYNC processed, after the step, before the TPDOs go out.
+    python-can bus (else one is opened from interface/channel/bitrate). network: a connected
+    canopen network shared with other slaves (EmulatedBus; then bus and channel are its).
+    on_sync(controlword, target, result): called for every SYNC processed, after the step,
+    before the TPDOs go out.
     """
 
     def __init__(
@@ -117,6 +121,7 @@ class EmulatedElmoSlave:
         object_dictionary: ObjectDictionary | str | Path | None = None,
         overrides: Mapping[tuple[int, int], int] | None = None,
         bus: can.BusABC | None = None,
+        network: canopen.Network | None = None,
         on_sync: Callable[[int, int, tuple[int, int, int, int, int]], None] | None = None,
     ) -> None:
         if isinstance(node_id, bool) or not isinstance(node_id, int) or not 1 <= node_id <= 127:
@@ -129,8 +134,9 @@ class EmulatedElmoSlave:
         self.od = _open_od(object_dictionary, node_id)
         self._overrides = dict(overrides or {})
         self._max_current = 32767  # 0x6073 in per-mille of rated; set from the device in start()
-        self._bus = bus
-        self._own_bus = bus is None
+        self._shared = network
+        self._bus = network.bus if network is not None else bus
+        self._own_bus = self._bus is None
         self.on_sync = on_sync
         self.counters = SlaveCounters()
         self.network: canopen.Network | None = None
@@ -152,15 +158,16 @@ class EmulatedElmoSlave:
         if self._bus is None:
             self._bus = can.Bus(interface=self.interface, channel=self.channel,
                                 bitrate=self.bitrate)
-        self.network = canopen.Network(self._bus)
+        self.network = self._shared if self._shared is not None else canopen.Network(self._bus)
         self.node = canopen.LocalNode(self.node_id, self.od)
         self._store = self.node.data_store
         self.network.add_node(self.node)
         self.node.add_write_callback(self._on_write)
         self._init_objects()
         self.network.subscribe(0, self._on_nmt)  # after the node's own NMT handler
-        self.network.NOTIFIER_CYCLE = 0.05  # bounds how long stop() waits for the rx thread
-        self.network.connect()
+        if self._shared is None:
+            self.network.NOTIFIER_CYCLE = 0.05  # bounds how long stop() waits for the rx thread
+            self.network.connect()
         self._started = True
         self.node.nmt.send_command(0x81)  # reset node: boot-up frame
         self.node.nmt.send_command(0x80)  # -> PRE-OPERATIONAL (heartbeat from 0x1017)
@@ -173,13 +180,27 @@ class EmulatedElmoSlave:
         self._started = False
         assert self.network is not None and self.node is not None
         self.node.nmt.stop_heartbeat()
-        if self._own_bus:
+        if self._shared is not None:
+            self._leave_shared_network()
+        elif self._own_bus:
             self.network.disconnect()  # stops the notifier, shuts the bus down
             self._bus = None
         else:
             if self.network.notifier is not None:
                 self.network.notifier.stop()
         self.network = None
+
+    def _leave_shared_network(self) -> None:
+        """This node's callbacks off the network; the network and its bus stay (EmulatedBus's)."""
+        network = self.network
+        mine = [(0, self._on_nmt), (self._sync_cob_id, self._on_sync)]
+        mine += [(cob, self._on_rpdo) for cob in self._subscribed]
+        for cob, callback in mine:
+            if callback in network.subscribers.get(cob, ()):
+                network.unsubscribe(cob, callback)
+        self._subscribed = []
+        if self.node_id in network.nodes:
+            del network[self.node_id]  # the node's own SDO server and NMT handler
 
     def __enter__(self) -> EmulatedElmoSlave:
         return self.start()
@@ -279,8 +300,7 @@ class EmulatedElmoSlave:
             cob = self.read(obj.COB_ID_SYNC) & COB_ID_MASK
         except (KeyError, SdoAbortedError):
             cob = 0x80
-        if self._sync_cob_id in self.network.subscribers and \
-                self._on_sync in self.network.subscribers[self._sync_cob_id]:
+        if self._on_sync in self.network.subscribers.get(self._sync_cob_id, ()):
             self.network.unsubscribe(self._sync_cob_id, self._on_sync)
         self._sync_cob_id = cob
         self.network.subscribe(cob, self._on_sync)
@@ -445,3 +465,66 @@ class EmulatedElmoSlave:
             payload = b"".join(self._raw(e.index, e.subindex) for e in pdo.layout.objects)
             self.network.send_message(pdo.cob_id, payload)
             counters.tpdos_sent += 1
+
+
+class EmulatedBus:
+    """Several emulated slaves on one bus end: one canopen network, one notifier thread (a real
+    bus's drives each see every frame at once; here one thread steps them in turn, in the order
+    they were added, on every SYNC). start() connects; add(device, node_id) starts a slave on
+    it; stop() stops the slaves, then the network (and its bus, if opened here)."""
+
+    def __init__(self, *, interface: str = "virtual", channel: str = "evrr",
+                 bitrate: int = 1_000_000, bus: can.BusABC | None = None) -> None:
+        self.interface = interface
+        self.channel = channel
+        self.bitrate = bitrate
+        self._bus = bus
+        self._own_bus = bus is None
+        self.network: canopen.Network | None = None
+        self.slaves: list[EmulatedElmoSlave] = []
+
+    def start(self) -> EmulatedBus:
+        if self.network is not None:
+            return self
+        if self._bus is None:
+            self._bus = can.Bus(interface=self.interface, channel=self.channel,
+                                bitrate=self.bitrate)
+        self.network = canopen.Network(self._bus)
+        self.network.NOTIFIER_CYCLE = 0.05  # bounds how long stop() waits for the rx thread
+        self.network.connect()
+        return self
+
+    def add(self, device: SlaveDevice, node_id: int, **options: object) -> EmulatedElmoSlave:
+        """A slave for node_id on this bus, started (options: EmulatedElmoSlave's)."""
+        if self.network is None:
+            raise RuntimeError("EmulatedBus.add() before start()")
+        if any(s.node_id == node_id for s in self.slaves):
+            raise ValueError(f"node_id {node_id} is on this bus already")
+        slave = EmulatedElmoSlave(device, node_id=node_id, interface=self.interface,
+                                  channel=self.channel, bitrate=self.bitrate,
+                                  network=self.network, **options)
+        self.slaves.append(slave.start())
+        return slave
+
+    def match_scheduling(self, policy: int, priority: int) -> bool:
+        """The one receive thread (where every device steps) under this scheduling."""
+        return self.slaves[0].match_scheduling(policy, priority) if self.slaves else False
+
+    def stop(self) -> None:
+        for slave in reversed(self.slaves):
+            slave.stop()
+        self.slaves = []
+        if self.network is None:
+            return
+        if self._own_bus:
+            self.network.disconnect()  # stops the notifier, shuts the bus down
+            self._bus = None
+        elif self.network.notifier is not None:
+            self.network.notifier.stop()
+        self.network = None
+
+    def __enter__(self) -> EmulatedBus:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -4,6 +4,7 @@ values) and the mapping each backend is built from."""
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -13,7 +14,15 @@ from evrr_msgs_py.lockstep import CLOCK_CHOICES
 from evrr_msgs_py.overrides import pre_node_value
 from evrr_msgs_py.params import ParameterConfigError, ParamSpec
 
-from ..canopen_backend.config import CANOPEN_PARAM_SPECS, LOCKSTEP_REPLY_KEY, MAX_CURRENT_KEY
+from ..backends import AXES_KEY, NAME_KEY
+from ..canopen_backend.config import (
+    CANOPEN_PARAM_SPECS,
+    LOCKSTEP_REPLY_KEY,
+    MAX_CURRENT_KEY,
+    NODE_ID_KEY,
+    NODE_ID_RANGE,
+    NODE_IDS_PARAM,
+)
 from ..command_slot import (
     MAX_AGE_LIMIT,
 )
@@ -41,7 +50,41 @@ class BoundedParamSpec(ParamSpec):
         return f"[{lo}, {self.bound}]" + (f" {self.unit}" if self.unit else "")
 
 
+@dataclass(frozen=True)
+class PerAxisSpec(BoundedParamSpec):
+    """A list with one value per axis (in `axes` order) for a scalar parameter: an element
+    UNSET (0) takes the scalar's value, and the default [0] is the scalar for every axis.
+    Elements are checked against [min, max] (or [min, bound]) by DriverConfig.from_values."""
+
+    scalar: str = ""
+
+    def allowed_text(self) -> str:
+        lo = "-inf" if self.min is None else f"{self.min:g}"
+        hi = self.bound or ("inf" if self.max is None else f"{self.max:g}")
+        unit = f" {self.unit}" if self.unit else ""
+        return f"one per axis in [{lo}, {hi}]{unit}, 0 = {self.scalar}"
+
+
+@dataclass(frozen=True)
+class NamesSpec(ParamSpec):
+    """A list of names whose rule the table states (DriverConfig.from_values checks it)."""
+
+    rule: str = ""
+
+    def allowed_text(self) -> str:
+        return self.rule
+
+
+PER_AXIS_UNSET = 0.0
+AXES_PARAM = "axes"
+AXIS_IQ_LIMIT_PARAM = "axes.iq_limit_a"
+AXIS_Q2_0_PARAM = "axes.sim.q2_0"
+# An axis name makes the joint '<axis>_motor' and the status 'evrr/<axis>_drive'.
+AXIS_NAME = re.compile(r"[a-z][a-z0-9_]*\Z")
+
 AUTOSTART_PARAM = "autostart"
+# Backends that drive only simulated hardware (lockstep allowed), with the sim.* settings.
+SIMULATED_BACKENDS = ("sim", "mujoco")
 AUTOSTART_CHOICES = ("unconfigured", "inactive", "active")
 
 DRIVER_PARAM_SPECS: list[ParamSpec] = [
@@ -51,6 +94,20 @@ DRIVER_PARAM_SPECS: list[ParamSpec] = [
               "running, commands refused), active (commands taken; a configure failure then "
               "exits 2)", choices=AUTOSTART_CHOICES),
     ParamSpec("backend", "sim", "drive backend", choices=BACKENDS),
+    NamesSpec(AXES_PARAM, ["knee"],
+              "the backend's axes (drives on one bus, one SYNC per period), in bus and message "
+              "order: joint '<axis>_motor' on motor_state / current_command, drive status "
+              "'evrr/<axis>_drive'; the composed controller drives the first (keep 'knee' "
+              "first), the others only by current_command",
+              rule="at least one name, each [a-z][a-z0-9_]* and once"),
+    PerAxisSpec(AXIS_IQ_LIMIT_PARAM, [PER_AXIS_UNSET],
+                "current limit of each axis, in axes order (clamp, and 0x6073 on canopen); "
+                "0 = iq_limit_a; [0.0] = iq_limit_a for every axis", "A",
+                min=0.1, bound=MOTOR_PEAK_PARAM, scalar="iq_limit_a"),
+    PerAxisSpec(AXIS_Q2_0_PARAM, [PER_AXIS_UNSET],
+                "sim (and emulated canopen): initial knee angle of each axis's plant, in axes "
+                "order; 0 = sim.q2_0; [0.0] = sim.q2_0 for every axis", "rad",
+                min=-math.pi, max=0.0, scalar="sim.q2_0"),
     ParamSpec("control_rate_hz", 1000, "control loop rate (the plant and drive period)", "Hz",
               min=100, max=2000),
     ParamSpec("watchdog_ms", 5.0,
@@ -162,10 +219,20 @@ class DriverConfig:
     lockstep_command_source: str = ""
     lockstep_timeout_ns: int = 5_000_000_000
     lockstep_real_time_factor: float = 0.0
+    axes: tuple[str, ...] = ("knee",)
+    # Per axis, resolved (a per-axis 0 replaced by the scalar): empty = the scalar for all.
+    axis_iq_limits: tuple[float, ...] = ()
+    axis_q2_0: tuple[float, ...] = ()
+    node_ids: tuple[int, ...] = (1,)  # canopen
 
     @property
     def lockstep(self) -> bool:
         return self.clock == "lockstep"
+
+    @property
+    def iq_limits(self) -> tuple[float, ...]:
+        """The current limit of each axis [A]."""
+        return self.axis_iq_limits or (self.iq_limit_a,) * len(self.axes)
 
     @property
     def period_s(self) -> float:
@@ -200,6 +267,10 @@ class DriverConfig:
                 f"node '{NODE_NAME}': parameter 'iq_limit_a' = {iq_limit:g} A is outside "
                 f"[{spec.min:g}, {peak:g}] A: at most the motor's peak current "
                 f"'{MOTOR_PEAK_PARAM}' = {peak:g} A (config/platform_1dof.yaml)")
+        axes = _axis_names(values.get(AXES_PARAM, ["knee"]))
+        iq_limits = _per_axis(values, AXIS_IQ_LIMIT_PARAM, axes, iq_limit, hi=peak)
+        q2_0s = _per_axis(values, AXIS_Q2_0_PARAM, axes, float(values["sim.q2_0"]))
+        node_ids = _node_ids(values, axes) if str(values["backend"]) == "canopen" else (1,)
         clock = str(values["clock"])
         backend = str(values["backend"])
         if clock == "lockstep" and not _simulated(backend, values):
@@ -231,18 +302,88 @@ class DriverConfig:
             lockstep_command_source=source,
             lockstep_timeout_ns=round(float(values["lockstep.timeout_ms"]) * 1e6),
             lockstep_real_time_factor=float(values["lockstep.real_time_factor"]),
+            axes=axes,
+            axis_iq_limits=iq_limits,
+            axis_q2_0=q2_0s,
+            node_ids=node_ids,
         )
+
+
+def _refuse(text: str) -> ParameterConfigError:
+    return ParameterConfigError(f"node '{NODE_NAME}': {text}")
+
+
+def _axis_names(raw: Any) -> tuple[str, ...]:
+    names = tuple(str(a) for a in raw) if isinstance(raw, list | tuple) else ()
+    if names in ((), ("",)):  # [''] is how an empty list reaches a node (rclpy)
+        raise _refuse(f"parameter '{AXES_PARAM}' names no axis ({list(names)}): at least one "
+                      "(the default is ['knee'])")
+    for name in names:
+        if not AXIS_NAME.match(name):
+            raise _refuse(f"parameter '{AXES_PARAM}': {name!r} is not an axis name "
+                          "([a-z][a-z0-9_]*: it makes the joint '<axis>_motor' and the drive "
+                          "status 'evrr/<axis>_drive')")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise _refuse(f"parameter '{AXES_PARAM}' names an axis twice ({', '.join(twice)}): "
+                      f"{list(names)}")
+    return names
+
+
+def _per_axis(values: Mapping[str, Any], name: str, axes: tuple[str, ...], scalar: float,
+              hi: float | None = None) -> tuple[float, ...]:
+    """A PerAxisSpec list resolved to one value per axis; () when it is the default [0]."""
+    spec = _SPEC_BY_NAME[name]
+    raw = [float(v) for v in values.get(name, spec.default)]
+    if raw == [PER_AXIS_UNSET]:
+        return ()
+    if len(raw) != len(axes):
+        raise _refuse(f"parameter '{name}' has {len(raw)} value(s) for {len(axes)} axes "
+                      f"{list(axes)}: one per axis, or [0.0] for '{spec.scalar}' on every axis")
+    lo = spec.min
+    top = spec.max if hi is None else hi
+    out = []
+    for axis, v in zip(axes, raw, strict=True):
+        if v == PER_AXIS_UNSET:
+            out.append(scalar)
+            continue
+        if not math.isfinite(v) or (lo is not None and v < lo) or (top is not None and v > top):
+            bound = f"'{spec.bound}' = {top:g}" if spec.bound else f"{top:g}"
+            raise _refuse(f"parameter '{name}': axis '{axis}' = {v:g} {spec.unit} is outside "
+                          f"[{lo:g}, {bound}] {spec.unit} (0 = {spec.scalar})")
+        out.append(v)
+    resolved = tuple(out)
+    return () if resolved == (scalar,) * len(axes) else resolved
+
+
+def _node_ids(values: Mapping[str, Any], axes: tuple[str, ...]) -> tuple[int, ...]:
+    raw = values.get(NODE_IDS_PARAM, [1])
+    ids = tuple(int(v) for v in raw) if isinstance(raw, list | tuple) else ()
+    if len(ids) != len(axes):
+        raise _refuse(f"parameter '{NODE_IDS_PARAM}' = {list(ids)} has {len(ids)} node id(s) for "
+                      f"{len(axes)} axes {list(axes)}: one per axis, in axes order")
+    lo, hi = NODE_ID_RANGE
+    for axis, nid in zip(axes, ids, strict=True):
+        if not lo <= nid <= hi:
+            raise _refuse(f"parameter '{NODE_IDS_PARAM}': axis '{axis}' node id {nid} is outside "
+                          f"[{lo}, {hi}]")
+    twice = sorted({n for n in ids if ids.count(n) > 1})
+    if twice:
+        raise _refuse(f"parameter '{NODE_IDS_PARAM}' gives node id {twice[0]} to more than one "
+                      f"axis: {list(ids)} for {list(axes)} (one node id per drive)")
+    return ids
 
 
 def _simulated(backend: str, values: Mapping[str, Any]) -> bool:
     """Whether the backend drives simulated hardware only (lockstep is allowed)."""
-    return backend == "sim" or (backend == "canopen" and bool(values.get("canopen.emulate")))
+    return backend in SIMULATED_BACKENDS or (backend == "canopen"
+                                             and bool(values.get("canopen.emulate")))
 
 
 def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_s: float,
                  lockstep_reply_timeout_s: float = 0.0) -> dict[str, Any]:
     """The mapping make_drive() gets: the backend's own keys, the control period, the model."""
-    if backend == "sim":
+    if backend in SIMULATED_BACKENDS:  # the simulated Elmo's settings, whatever its physics
         cfg: dict[str, Any] = {"control_period": period_s, "platform": platform}
         for spec in SIM_PARAM_SPECS:
             key = spec.name.removeprefix("sim.")
@@ -252,14 +393,35 @@ def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_
             cfg[key] = value
         return cfg
     # canopen: its own keys plus the control period and, for canopen.emulate, the emulated
-    # drive's settings (the sim keys and the platform).
+    # drive's settings (the sim keys and the platform). One drive: the first axis's node id.
     cfg = drive_config("sim", values, platform, period_s)
-    cfg.update({k: v for k, v in values.items() if k.startswith("canopen.")})
+    cfg.update({k: v for k, v in values.items()
+                if k.startswith("canopen.") and k != NODE_IDS_PARAM})
+    cfg[NODE_ID_KEY] = int(values.get(NODE_IDS_PARAM, [1])[0])
     cfg[MAX_CURRENT_KEY] = float(values["iq_limit_a"])  # the drive enforces it too (0x6073)
     if lockstep_reply_timeout_s > 0.0:
         # Lockstep: the emulated slave's answer is waited for, not timed (its thread may be
         # descheduled for longer than a period on a loaded host; nothing real waits meanwhile).
         cfg[LOCKSTEP_REPLY_KEY] = lockstep_reply_timeout_s
+    return cfg
+
+
+def axes_config(values: Mapping[str, Any], platform: Any, config: DriverConfig,
+                lockstep_reply_timeout_s: float = 0.0) -> dict[str, Any]:
+    """The mapping make_axes() gets: drive_config()'s (shared by every axis) and one entry per
+    axis with its own values (evrr_drivers.backends: {'name', 'q2_0', and on canopen
+    'canopen.node_id', 'max_current_a'})."""
+    backend = config.backend
+    cfg = drive_config(backend, values, platform, config.period_s, lockstep_reply_timeout_s)
+    q2_0s = config.axis_q2_0 or (float(values["sim.q2_0"]),) * len(config.axes)
+    axes = []
+    for i, name in enumerate(config.axes):
+        axis: dict[str, Any] = {NAME_KEY: name, "q2_0": q2_0s[i]}
+        if backend == "canopen":
+            axis[NODE_ID_KEY] = config.node_ids[i]
+            axis[MAX_CURRENT_KEY] = config.iq_limits[i]  # each drive enforces its own (0x6073)
+        axes.append(axis)
+    cfg[AXES_KEY] = axes
     return cfg
 
 

@@ -1,4 +1,4 @@
-"""driver_node's /diagnostics: loop timing, commands, the drive status, the watchdog."""
+"""driver_node's /diagnostics: loop timing, commands, each axis's drive status, the watchdog."""
 
 from __future__ import annotations
 
@@ -61,6 +61,9 @@ def diagnostics_array(
             _kv("command_source", "cycle_hook" if cycle.cycle_hook is not None else "topic"),
         ],
     )
+    several = len(cycle.axes) > 1
+    if several:  # (one axis: the values as they always were)
+        loop.values.append(_kv("axes", ",".join(cycle.axes)))
     wd = cycle.watchdog
     watchdog = DiagnosticStatus(
         level=DiagnosticStatus.ERROR if wd.state is WatchdogState.TRIPPED
@@ -73,9 +76,13 @@ def diagnostics_array(
             _kv("safe_stop_reason", cycle.safe_stop_reason), _kv("safe_stops", cycle.safe_stops),
         ],
     )
+    if several and cycle.cycle_hook is not None:  # the topic's stream beside the hook's
+        topic = cycle.topic_watchdog
+        watchdog.values += [_kv("topic_state", topic.state.value), _kv("topic_trips", topic.trips)]
+        if topic.state is WatchdogState.TRIPPED:
+            watchdog.level = DiagnosticStatus.ERROR
     statuses = [loop]
-    if cycle.status is not None:
-        statuses.append(cycle.status.to_msg())
+    statuses += [s.to_msg() for s in cycle.statuses if s is not None]  # one per axis
     statuses.append(watchdog)
     msg = DiagnosticArray(status=statuses)
     msg.header.stamp = time_from_ns(stamp_ns)

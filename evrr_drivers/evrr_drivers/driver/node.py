@@ -3,9 +3,10 @@ pipeline").
 
 Per cycle (loop thread, evrr_drivers.rt_loop): drive requests from the topic are handed to the
 drive; the newest current command is judged (evrr_drivers.command_slot) and the watchdog
-checked; ONE exchange() with the drive; MotorState published with the cycle's stamp; DriveStatus
-published when it changes (latched); SimTruth published (sim backend); the in-process cycle hook,
-if any, stepped.
+checked; ONE exchange() with the backend for all its axes (parameter `axes`; on canopen one
+SYNC); MotorState published with the cycle's stamp (one joint per axis); each axis's
+DriveStatus published when it changes (latched); SimTruth published (simulated drives: the
+first axis's plant); the in-process cycle hook, if any, stepped.
 
 Reactions (documented contract of the node):
 - Start-up: the drive is opened disabled and stays disabled until an explicit `enable` on
@@ -20,8 +21,12 @@ Reactions (documented contract of the node):
   the previous command stays in force (the watchdog still runs).
 - |Iq command| > iq_limit_a: clamped to +-iq_limit_a, counted (`clamped` in /diagnostics) and
   warned at most once a second.
-- Drive fault (FAULT / FAULT_REACTION_ACTIVE): the same safe stop, the drive's error code and
-  text on drive_status and /diagnostics.
+- Drive fault (FAULT / FAULT_REACTION_ACTIVE) or a lost drive (DISCONNECTED) of any axis: the
+  same safe stop of every axis, the drive's error code and text (and, with several axes, the
+  axis's name) on drive_status and /diagnostics.
+- Several axes: a command names every commanded axis's joint once (or none, positionally);
+  a command naming an unknown or missing joint, or with the wrong count, is refused and
+  counted (commands_malformed) and warned at most once a second.
 - A safe stop holds (commands ignored and counted, zero current) until an explicit `enable` or
   `fault_reset` request. `disable` / `quick_stop` requests zero the command and stand the
   watchdog down.
@@ -30,8 +35,10 @@ Reactions (documented contract of the node):
   (disabled), nothing left running.
 
 Composition: DriverNode(cycle_hook=f) with f(MotorState) -> float | None steps a controller in
-the loop thread after each published state; its command is applied at the next cycle (topic
-commands are then ignored) and published on CURRENT_COMMAND for the recorder.
+the loop thread after each published state; it drives the first axis, its command is applied
+at the next cycle and published on CURRENT_COMMAND for the recorder (naming that axis only).
+With one axis topic commands are then not taken; with more, the topic commands the other axes
+(a command naming exactly those; until one comes they get zero current).
 """
 
 from __future__ import annotations
@@ -45,7 +52,6 @@ from evrr_control.platform_params import build_platform, model_help_section
 from evrr_control.recording.recorder import serialize_for_bag
 from evrr_msgs_py.drive import (
     ContractError,
-    CurrentCommand,
     DriveRequest,
     DriveRequestKind,
     DriveState,
@@ -65,22 +71,26 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.serialization import deserialize_message
 from std_srvs.srv import SetBool, Trigger
 
 from evrr_msgs_py import qos, topics
 
-from ..drive import Drive, DriveConfigError, DriveError, make_drive
+from ..backends import DriveAxes, make_axes
+from ..drive import DriveConfigError, DriveError
 from ..lockstep_clock import LockstepGate, LockstepLoop, LostParticipant
 from ..loop_stats import LoopStats
 from ..rt_loop import PeriodicLoop
 from .config import (
     ALL_PARAM_SPECS,
     AUTOSTART_PARAM,
+    AXES_PARAM,
     NO_AFFINITY,
     NODE_NAME,
     NODE_PARAM_SPECS,
     DriverConfig,
-    drive_config,
+    axes_config,
     executor_choice,
 )
 from .cycle import CycleHook, DriverCycle, raw_publish
@@ -90,17 +100,28 @@ from .diagnostics import DIAGNOSTICS_PERIOD_S, _kv, diagnostics_array
 _DISABLED_STATES = (DriveState.NOT_READY_TO_SWITCH_ON, DriveState.SWITCH_ON_DISABLED,
                     DriveState.READY_TO_SWITCH_ON, DriveState.FAULT)
 CLOSE_ACK_TIMEOUT_S = 1.0  # the last drive status reaching its readers at shutdown
+# The command intake beside the driver's own hook commands (several axes, composed): as the
+# contract's intake (only the newest counts), but 8 deep, so 8 periods of our own commands
+# must pass before another sender's is pushed out unread.
+_BESIDE_OWN_INTAKE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=8,
+                                reliability=qos.COMMAND_INTAKE.reliability,
+                                durability=qos.COMMAND_INTAKE.durability)
 
 
 
 # ------------------------------------------------------------------------------ the node
 def _normalise_affinity_override(node: EvrrNode) -> None:
-    """`cpu_affinity: []` in a params file arrives untyped; read it as 'no pinning'."""
+    """`cpu_affinity: []` in a params file arrives untyped; read it as 'no pinning'. `axes: []`
+    too: as [''] (rclpy has no typed empty list), which configure refuses by name (no axis)."""
     overrides = node._parameter_overrides  # rclpy has no public getter (as evrr_msgs_py.params)
     p = overrides.get("cpu_affinity")
     if p is not None and p.type_ in (Parameter.Type.NOT_SET, Parameter.Type.BYTE_ARRAY) \
             and not p.value:
         overrides["cpu_affinity"] = Parameter("cpu_affinity", value=list(NO_AFFINITY))
+    p = overrides.get(AXES_PARAM)
+    if p is not None and p.type_ in (Parameter.Type.NOT_SET, Parameter.Type.BYTE_ARRAY) \
+            and not p.value:
+        overrides[AXES_PARAM] = Parameter(AXES_PARAM, value=[""])
 
 
 class DriverNode(LifecycleNodeMixin, EvrrNode):
@@ -131,7 +152,7 @@ class DriverNode(LifecycleNodeMixin, EvrrNode):
         LifecycleNodeMixin.__init__(self, enable_communication_interface=True)
         self._cycle_hook = cycle_hook
         self._bind_cycle = bind_cycle
-        self.drive: Drive | None = None
+        self.drive: DriveAxes | None = None
         self.loop: PeriodicLoop | LockstepLoop | None = None
         self.cycle: DriverCycle | None = None
         self.gate: LockstepGate | None = None
@@ -280,16 +301,19 @@ class DriverNode(LifecycleNodeMixin, EvrrNode):
         self.config = config
         platform = build_platform(values)
         try:
-            drive = make_drive(config.backend, drive_config(
-                config.backend, values, platform, config.period_s,
+            drive = make_axes(config.backend, axes_config(
+                values, platform, config,
                 config.lockstep_timeout_ns / 1e9 if config.lockstep else 0.0))
             self.drive = drive
             drive.open()
-            # The canopen backend reads its units (0x6075) from the drive in open().
-            if config.iq_limit_a > drive.units.max_current_a:
-                raise DriveConfigError(
-                    "iq_limit_a", config.iq_limit_a,
-                    f"<= {drive.units.max_current_a:g} A (32767 per-mille of the rated current)")
+            # The canopen backend reads its units (0x6075) from the drives in open().
+            several = len(config.axes) > 1
+            for axis, limit, units in zip(config.axes, config.iq_limits, drive.units,
+                                          strict=True):
+                if limit > units.max_current_a:
+                    raise DriveConfigError(
+                        "iq_limit_a" + (f" (axis '{axis}')" if several else ""), limit,
+                        f"<= {units.max_current_a:g} A (32767 per-mille of the rated current)")
         except DriveConfigError as exc:
             raise ConfigurationError(f"node '{NODE_NAME}' ({config.backend} backend): {exc}"
                                      ) from exc
@@ -352,10 +376,17 @@ class DriverNode(LifecycleNodeMixin, EvrrNode):
             self.create_subscription(topics.LOCKSTEP.msg_type, topics.LOCKSTEP.name,
                                      self._on_permit, topics.LOCKSTEP.qos)
         if cycle_hook is None:
-            # With a hook the commands come from it (and we would only hear our own).
             self.create_subscription(
                 topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name, self._on_command,
                 qos.COMMAND_INTAKE)
+        elif len(config.axes) > 1:
+            # The hook drives the first axis, the topic the others. We hear our own hook
+            # commands there too, one a period: read as bytes, they are skipped without being
+            # deserialized, and a few deep so that they cannot push out another's command.
+            self.create_subscription(
+                topics.CURRENT_COMMAND.msg_type, topics.CURRENT_COMMAND.name,
+                self._on_command_bytes, _BESIDE_OWN_INTAKE, raw=True)
+        # (With a hook and one axis every command comes from the hook: no subscription.)
         self.stats = LoopStats(config.period_ns)
         self._diag_cycles = 0
         self._diag_overruns = 0
@@ -390,8 +421,19 @@ class DriverNode(LifecycleNodeMixin, EvrrNode):
             f"(other threads: {report.others_fifo} at {config.rt.executor_sched_priority}), "
             f"affinity {list(report.affinity) or 'none'}, memory locked "
             f"{str(report.memory_locked).lower()}, watchdog {config.watchdog_ns / 1e6:g} ms, "
-            f"iq_limit {config.iq_limit_a:g} A; drive disabled until an 'enable' request"
+            f"iq_limit {config.iq_limit_a:g} A{self._axes_text()}; drive disabled until an "
+            "'enable' request"
         )
+
+    def _axes_text(self) -> str:
+        """', axes ...' for the start-up line when there are several (one: as before)."""
+        cfg = self.config
+        if len(cfg.axes) == 1:
+            return ""
+        ids = f", canopen node ids {list(cfg.node_ids)}" if cfg.backend == "canopen" else ""
+        limits = cfg.iq_limits
+        return (f", axes {list(cfg.axes)}{ids}, limits "
+                + "/".join(f"{v:g}" for v in limits) + " A")
 
     # -- lockstep ---------------------------------------------------------------------------
     def _take_own_clock(self):
@@ -453,17 +495,24 @@ class DriverNode(LifecycleNodeMixin, EvrrNode):
             logger.info(text)
 
     # -- executor-thread callbacks ----------------------------------------------------------
+    def _on_command_bytes(self, data: bytes) -> None:
+        if not self.cycle.is_own_command(data):
+            self._on_command(deserialize_message(data, topics.CURRENT_COMMAND.msg_type))
+
     def _on_command(self, msg: Any) -> None:
-        try:
-            cmd = CurrentCommand.from_msg(msg)
-        except ContractError as exc:
+        cycle = self.cycle
+        stamp = msg.header.stamp
+        answers_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        refused = cycle.submit_axes_command(answers_ns, msg.name, msg.effort)
+        if refused is None:  # our own (the in-process controller's), heard back
+            return
+        if refused:
             self._malformed += 1
-            self.get_logger().warning(f"malformed current command ignored: {exc}",
+            self.get_logger().warning(f"malformed current command ignored: {refused}",
                                       throttle_duration_sec=1.0)
             return
-        self.cycle.submit_command(cmd.answers_stamp_ns, cmd.iq_command)
         if self.gate is not None:
-            self.gate.answered(cmd.answers_stamp_ns)
+            self.gate.answered(answers_ns)
 
     def _on_request(self, msg: Any) -> None:
         try:
@@ -552,22 +601,27 @@ class DriverNode(LifecycleNodeMixin, EvrrNode):
                 self.destroy_timer(entity)
         self.gate = None  # (the last cycle stays readable: its counters, its last status)
 
-    def _report_closed(self, drive: Drive) -> None:
-        """The state close() left the drive in: logged, and published as the last drive
-        status (acknowledged, bounded) so the recording ends with it."""
-        state = getattr(drive, "state", None)
-        if not isinstance(state, DriveState) or self.cycle is None:
+    def _report_closed(self, drive: DriveAxes) -> None:
+        """The state close() left each axis's drive in: logged, and published as the last
+        drive status of each (acknowledged, bounded) so the recording ends with them."""
+        states = drive.states
+        if self.cycle is None or not all(isinstance(s, DriveState) for s in states):
             return
-        disabled = state in _DISABLED_STATES
-        (self.get_logger().info if disabled else self.get_logger().error)(
-            f"shutdown: zero current, drive {state.value}"
-            + ("" if disabled else " (NOT disabled: check the drive)"))
-        status = self.cycle.closed_status(state, int(getattr(drive, "statusword", 0)))
-        if status is None:
+        several = len(states) > 1
+        for name, state in zip(drive.names, states, strict=True):
+            disabled = state in _DISABLED_STATES
+            (self.get_logger().info if disabled else self.get_logger().error)(
+                f"shutdown: zero current, drive {state.value}"
+                + (f" (axis '{name}')" if several else "")
+                + ("" if disabled else " (NOT disabled: check the drive)"))
+        statuses = [s for s in self.cycle.closed_statuses(states, drive.statuswords)
+                    if s is not None]
+        if not statuses:
             return
         try:
-            self._pub_status.publish(serialize_for_bag(status.to_msg()))
-            self._pub_status.wait_for_all_acked(Duration(seconds=CLOSE_ACK_TIMEOUT_S))
+            for status in statuses:  # each acknowledged (lockstep: a writer history of one)
+                self._pub_status.publish(serialize_for_bag(status.to_msg()))
+                self._pub_status.wait_for_all_acked(Duration(seconds=CLOSE_ACK_TIMEOUT_S))
         except Exception as exc:  # rclpy already shutting down: the log line stands
             self.get_logger().warning(f"final drive status not published: {exc}")
 

@@ -86,16 +86,22 @@ class SimDrive(SequencedDrive):
             raise DriveError("sim drive was closed; make a new one")
         if self.device is not None:
             return
-        from evrr_control.model.plant import PlatformPlant
-
         leg, transmission, motor, plant_params = self._model
         cfg = self._config
-        plant = PlatformPlant(leg, transmission, motor, plant_params, dt=cfg.control_period,
-                              q2_0=cfg.q2_0)
+        plant = self.make_plant(leg, transmission, motor, plant_params, cfg.control_period,
+                                cfg.q2_0)
         self.device = SimulatedElmoDrive(cfg, plant, motor)
         self._seq = DriveSequencing()
         self._seq.observe(self.device.statusword, self.device.state)
         self._unwrap = PositionUnwrapper()
+
+    def make_plant(self, leg: Any, transmission: Any, motor: Any, plant_params: Any,
+                   dt: float, q2_0: float) -> Any:
+        """The physics behind the simulated Elmo: the project's hybrid plant (the mujoco
+        backend overrides this with MuJoCo; anything with step/state/reset/dt will do)."""
+        from evrr_control.model.plant import PlatformPlant
+
+        return PlatformPlant(leg, transmission, motor, plant_params, dt=dt, q2_0=q2_0)
 
     def request(self, kind: DriveRequestKind) -> None:
         self._seq.request(kind)
