@@ -651,11 +651,12 @@ def test_node_with_four_axes_the_topics_and_the_counts(ros_session) -> None:
         # state published (the driver's own stamp: this process's probe may lag behind the
         # stream on a loaded machine), the knee is the hook's, until a state shows all four.
         stop = threading.Event()
+        values = [2.0, -3.0, 25.0]  # changed below to mark a point in the command stream
 
         def commander() -> None:
             while not stop.is_set():
                 stamp = node.cycle.last_stamp_ns
-                commands.publish(CurrentCommands(stamp, JOINTS[1:], (2.0, -3.0, 25.0)).to_msg())
+                commands.publish(CurrentCommands(stamp, JOINTS[1:], tuple(values)).to_msg())
                 time.sleep(0.002)
 
         thread = threading.Thread(target=commander, daemon=True)
@@ -671,7 +672,11 @@ def test_node_with_four_axes_the_topics_and_the_counts(ros_session) -> None:
             bad = CurrentCommands(0, ("hip_motor", "ankle_motor", "elbow_motor"), (1.0,) * 3)
             assert wait_until(lambda: commands.publish(bad.to_msg()) or node._malformed > 0,
                               20.0, period=0.01)
-            time.sleep(0.1)  # the last bad ones in flight
+            # One writer, delivered in order: once a state shows a value sent after the last
+            # bad command, every bad one has been taken (counted) or dropped by the intake.
+            values[1] = -3.5
+            assert states.wait_for(lambda r: r[-1].msg.effort[2] == pytest.approx(-3.5, abs=Q),
+                                   30.0), list(states.received[-1].msg.effort)
             counted = node._malformed
             seen = len(states.received)
             assert states.wait_for(lambda r: len(r) > seen + 200, 20.0)
