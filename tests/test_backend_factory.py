@@ -59,14 +59,14 @@ def run_python(code: str, env: dict[str, str] | None = None) -> subprocess.Compl
 
 # --------------------------------------------------------------------------- the registry
 def test_the_registry_is_the_backend_choices_and_drive_reexports_the_factory() -> None:
-    assert BACKENDS == tuple(BUILDERS) == ("sim", "canopen")
+    assert BACKENDS == tuple(BUILDERS) == ("sim", "mujoco", "canopen")
     assert drive_module.make_drive is make_drive
     assert drive_module.BACKENDS is BACKENDS
 
 
-@pytest.mark.parametrize("name", ["mujoco", "ethercat", "", "SIM", None, ["sim"]])
+@pytest.mark.parametrize("name", ["ethercat", "", "SIM", None, ["sim"]])
 def test_an_unknown_backend_names_the_parameter_and_the_allowed(name: object) -> None:
-    with pytest.raises(DriveConfigError, match=r"backend.*allowed one of sim, canopen") as err:
+    with pytest.raises(DriveConfigError, match=r"backend.*allowed one of sim, mujoco, canopen") as err:
         make_drive(name, {})
     assert err.value.field == "backend" and err.value.value == name
 

@@ -352,7 +352,7 @@ def test_bad_sim_config_names_the_field(key, value, allowed):
 
 
 def test_unknown_backend_lists_the_allowed():
-    with pytest.raises(DriveConfigError, match=r"backend.*sim, canopen"):
+    with pytest.raises(DriveConfigError, match=r"backend.*sim, mujoco, canopen"):
         make_drive("ethercat", {})
 
 
