@@ -40,8 +40,23 @@ def _driver(tmp_path: Path, domain: int, *params: str, exe: str = "driver_node",
                        env=ros_env(domain), log_path=tmp_path / f"{exe}.log").start()
 
 
+# Clients made before the server's process starts: rmw_fastrtps drops a response (after 100 ms,
+# "client will not receive response") when the server has not yet matched the client's reply
+# reader, which a client made just before its call risks on a loaded machine. Made first, the
+# server learns of them in its own start-up discovery.
+_CLIENTS: dict[tuple[int, str], object] = {}
+SERVICES = ((SetBool, f"{DRIVER}/enable"), (SetParameters, f"{DRIVER}/set_parameters"),
+            *((Trigger, f"/jump_controller/{k}") for k in ("position", "start", "abort", "reset")))
+
+
+def _clients_first(node) -> None:
+    for srv, name in SERVICES:
+        _CLIENTS[(id(node), name)] = node.create_client(srv, name)
+
+
 def _call(node, srv, name: str, request, timeout: float = 10.0):
-    client = node.create_client(srv, name)
+    client = _CLIENTS.get((id(node), name))
+    assert client is not None, f"{name}: make the client before the process (_clients_first)"
     assert client.wait_for_service(timeout_sec=timeout), f"{name} not available"
     future = client.call_async(request)
     assert wait_until(future.done, timeout), f"{name}: no answer"
@@ -61,6 +76,8 @@ def _status(probe: TopicProbe):
 
 def test_every_transition_and_what_each_state_publishes(tmp_path, ros_domain, ros_session):
     node = ros_session.create_node("lifecycle_test")
+    _clients_first(node)
+    lc = LifecycleClient(node, DRIVER, timeout_s=60.0)
     states = TopicProbe(node, topics.MOTOR_STATE, decode=False)
     status = TopicProbe(node, topics.DRIVE_STATUS)
     events: list[str] = []
@@ -68,7 +85,6 @@ def test_every_transition_and_what_each_state_publishes(tmp_path, ros_domain, ro
                              lambda e: events.append(e.goal_state.label), 10)
     proc = _driver(tmp_path, ros_domain, "driver_node:autostart:=unconfigured")
     try:
-        lc = LifecycleClient(node, DRIVER, timeout_s=30.0)
         assert lc.state() == "unconfigured"
         # Unconfigured: no drive, nothing on the driver's topics; requests refused with why.
         answer = _call(node, SetBool, f"{DRIVER}/enable", SetBool.Request(data=True))
@@ -117,13 +133,14 @@ def test_every_transition_and_what_each_state_publishes(tmp_path, ros_domain, ro
 def test_a_configure_that_fails_stays_unconfigured_and_succeeds_after_a_parameter_change(
         tmp_path, ros_domain, ros_session):
     node = ros_session.create_node("lifecycle_test")
+    _clients_first(node)
+    lc = LifecycleClient(node, DRIVER, timeout_s=60.0)
     # A CANopen bus on which no drive answers (the silent node id): the set-up times out.
     proc = _driver(tmp_path, ros_domain, "driver_node:autostart:=unconfigured",
                    "driver_node:backend:=canopen", "driver_node:canopen.interface:=virtual",
                    "driver_node:canopen.channel:=evrr-nobody",
                    "driver_node:canopen.sdo_timeout_s:=0.05")
     try:
-        lc = LifecycleClient(node, DRIVER, timeout_s=30.0)
         assert not lc.change_state("configure")
         assert lc.state() == "unconfigured"
         assert proc.wait_for_output("configure failed, unconfigured", 5.0)
@@ -143,6 +160,8 @@ def test_deactivate_mid_burst_stops_the_current_within_one_cycle(tmp_path, ros_d
     stops mid-burst, the test deactivates, the clock goes on; from the next cycle the
     current is zero and the drive disabled."""
     node = ros_session.create_node("lifecycle_test")
+    _clients_first(node)
+    lc = LifecycleClient(node, DRIVER, timeout_s=60.0)
     commands = TopicProbe(node, topics.CURRENT_COMMAND)
     states = TopicProbe(node, topics.MOTOR_STATE)
     status = TopicProbe(node, topics.DRIVE_STATUS)
@@ -169,7 +188,6 @@ def test_deactivate_mid_burst_stops_the_current_within_one_cycle(tmp_path, ros_d
             if commands.values()[-1].iq_command >= 90.0:
                 break
         burst_at = until
-        lc = LifecycleClient(node, DRIVER, timeout_s=30.0)
         assert lc.change_state("deactivate")  # with the clock held at burst_at
         permits.permit(burst_at + 20 * PERIOD_NS)
         assert states.wait_for(lambda r: r[-1].value.stamp_ns >= burst_at + 20 * PERIOD_NS,
@@ -193,6 +211,7 @@ def test_deactivate_mid_burst_stops_the_current_within_one_cycle(tmp_path, ros_d
 def test_jump_commands_as_services_answer_accepted_or_why_not(service, tmp_path, ros_domain,
                                                               ros_session):
     node = ros_session.create_node("lifecycle_test")
+    _clients_first(node)
     proc = _driver(tmp_path, ros_domain, exe="jump_pipeline",
                    files=("driver.yaml", "jump_controller.yaml"))
     try:
@@ -217,13 +236,14 @@ def test_the_launchers_driver_states_are_the_nodes_autostart_choices():
 def test_evrr_launch_leaves_the_driver_inactive_for_a_manager_to_activate(tmp_path, ros_domain,
                                                                           ros_session):
     node = ros_session.create_node("lifecycle_test")
+    _clients_first(node)
+    lc = LifecycleClient(node, DRIVER, timeout_s=60.0)
     status = TopicProbe(node, topics.DRIVE_STATUS)
     proc = NodeProcess([str(VENV_BIN / "evrr_launch"), "--driver-state", "inactive",
                         "--log-dir", str(tmp_path / "logs"), "--bag-dir", str(tmp_path / "bag")],
                        domain_id=None, env=ros_env(ros_domain),
                        log_path=tmp_path / "evrr_launch.log").start()
     try:
-        lc = LifecycleClient(node, DRIVER, timeout_s=60.0)
         assert wait_until(lambda: lc.state() == "inactive", 60.0), lc.state()
         # Inactive: the composed controller is not stepped, so it refuses and says why.
         answer = _call(node, Trigger, "/jump_controller/position", Trigger.Request(), 30.0)

@@ -33,7 +33,12 @@ class LifecycleClient:
         self.target = target.rstrip("/")
         self.timeout_s = timeout_s
         self._spin = spin
-        self._clients: dict[str, Any] = {}
+        # Made now, not at the first call: a server that has not matched a client's reply
+        # reader yet drops its answer (rmw_fastrtps), so a client should exist early.
+        self._clients: dict[str, Any] = {
+            name: node.create_client(srv, f"{self.target}/{name}")
+            for srv, name in ((ChangeState, "change_state"), (GetState, "get_state"),
+                              (GetAvailableTransitions, "get_available_transitions"))}
 
     def _client(self, srv: Any, name: str) -> Any:
         if name not in self._clients:
