@@ -107,6 +107,31 @@ class DriveAxes(ABC):
     # period without the sequences (the driver's one-axis cycle calls it every period).
 
 
+class SequencedAxes(DriveAxes):
+    """DriveAxes over a bus whose axes (self.axes) each keep the Elmo units read in open()
+    (`units`, None before) and their CiA 402 sequencing (`seq`, a DriveSequencing): the
+    canopen and ethercat masters."""
+
+    axes: Sequence[Any]
+
+    @property
+    def units(self) -> tuple[ElmoUnits, ...]:
+        if any(a.units is None for a in self.axes):
+            from .units import DriveError
+
+            raise DriveError(f"{self.backend_name} drive units are read from the drives "
+                             "(0x6075) in open()")
+        return tuple(a.units for a in self.axes)
+
+    @property
+    def states(self) -> tuple[DriveState, ...]:
+        return tuple(a.seq.state for a in self.axes)
+
+    @property
+    def statuswords(self) -> tuple[int, ...]:
+        return tuple(a.seq.statusword for a in self.axes)
+
+
 class SingleAxis(DriveAxes):
     """A one-axis Drive (make_drive's) as DriveAxes, the axis named `name`."""
 
@@ -330,5 +355,5 @@ def make_axes(backend: str, config: Mapping[str, Any]) -> DriveAxes:
 
 
 __all__ = ["AXES_BUILDERS", "AXES_KEY", "BACKENDS", "BUILDERS", "Builder", "DriveAxes",
-           "SingleAxis", "as_axes", "axes_settings", "build_emulated_canopen",
+           "SequencedAxes", "SingleAxis", "as_axes", "axes_settings", "build_emulated_canopen",
            "build_emulated_canopen_axes", "make_axes", "make_drive"]

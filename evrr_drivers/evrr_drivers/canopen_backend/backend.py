@@ -37,7 +37,7 @@ from canopen.emcy import EmcyError
 from evrr_msgs_py.drive import DriveRequestKind, DriveState
 from evrr_msgs_py.sim import SimTruth
 
-from ..backends import DriveAxes
+from ..backends import SequencedAxes
 from ..cia402 import DISABLE_VOLTAGE
 from ..drive import DriveFeedback, DriveSequencing, SequencedDrive
 from ..units import DriveConfigError, DriveError, ElmoUnits
@@ -110,7 +110,7 @@ def _check_bus(configs: Sequence[CanopenConfig], names: Sequence[str]) -> None:
             "or a second bus)")
 
 
-class CanopenAxes(DriveAxes):
+class CanopenAxes(SequencedAxes):
     """The canopen backend for N axes. configs: one CanopenConfig (or the mapping it is read
     from) per axis, in axis order; they differ only in node_id, max_current_a and
     peak_current_a (the rest is the bus's: DriveConfigError naming the first that differs);
@@ -170,20 +170,6 @@ class CanopenAxes(DriveAxes):
         self.syncs = 0  # SYNC frames sent
 
     # ----------------------------------------------------------------------------- properties
-    @property
-    def units(self) -> tuple[ElmoUnits, ...]:  # type: ignore[override]
-        if any(a.units is None for a in self.axes):
-            raise DriveError("canopen drive units are read from the drive (0x6075) in open()")
-        return tuple(a.units for a in self.axes)  # type: ignore[misc]
-
-    @property
-    def states(self) -> tuple[DriveState, ...]:
-        return tuple(a.seq.state for a in self.axes)
-
-    @property
-    def statuswords(self) -> tuple[int, ...]:
-        return tuple(a.seq.statusword for a in self.axes)
-
     @property
     def node_ids(self) -> tuple[int, ...]:
         return tuple(a.node_id for a in self.axes)

@@ -4,17 +4,17 @@ node declares them) and its validated, typed form."""
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
-from evrr_msgs_py.params import ParameterConfigError, ParamSpec
+from evrr_msgs_py.params import ParamSpec
 
+from ..bus_config import MAX_CURRENT_KEY, PERIOD_KEY, check_bus_config
 from ..units import DriveConfigError
 
 PREFIX = "canopen."
-PERIOD_KEY = "control_period"  # s; the same key as the sim backend's (SimElmoConfig)
-# A; the master's current limit (driver_node iq_limit_a), written to the drive as 0x6073
-MAX_CURRENT_KEY = "max_current_a"
+# PERIOD_KEY (s) and MAX_CURRENT_KEY (A; the master's current limit, driver_node iq_limit_a,
+# written to the drive as 0x6073): bus_config's, shared with the ethercat backend.
 LOCKSTEP_REPLY_KEY = "lockstep_reply_timeout_s"
 # A; the motor's peak current (the sim backend's key too): open() checks the drive's per-mille
 # can express it
@@ -93,22 +93,7 @@ class CanopenConfig:
     peak_current_a: float | None = None  # None: not given (nothing to check in open())
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            spec = _BY_NAME.get(PREFIX + f.name)
-            if spec is None:
-                continue
-            try:
-                spec.check_value(getattr(self, f.name), "canopen backend")
-            except ParameterConfigError as exc:
-                raise DriveConfigError(spec.name, getattr(self, f.name),
-                                       spec.allowed_text()) from exc
-        if not isinstance(self.period_s, float | int) or isinstance(self.period_s, bool) \
-                or not 1e-4 <= self.period_s <= 0.1:
-            raise DriveConfigError(PERIOD_KEY, self.period_s, "a number in [0.0001, 0.1] s")
-        m = self.max_current_a
-        if not isinstance(m, float | int) or isinstance(m, bool) or not 0.0 <= m <= 1000.0:
-            raise DriveConfigError(MAX_CURRENT_KEY, m, "a number in [0, 1000] A (0: leave "
-                                   "the drive's 0x6073 max current as it is)")
+        check_bus_config(self, _BY_NAME, PREFIX)
 
     @property
     def reply_timeout_s(self) -> float:

@@ -26,7 +26,7 @@ from typing import Any
 
 from evrr_msgs_py.drive import DriveRequestKind, DriveState
 
-from ..backends import DriveAxes, axes_settings
+from ..backends import SequencedAxes, axes_settings
 from ..cia402 import DISABLE_VOLTAGE, ModesOfOperation, decode_statusword
 from ..drive import DriveFeedback, DriveSequencing, SequencedDrive
 from ..units import DriveConfigError, DriveError, ElmoUnits, PositionUnwrapper
@@ -61,7 +61,7 @@ class _Axis:
         self.mapping: dict[str, list] = {}
 
 
-class EthercatAxes(DriveAxes):
+class EthercatAxes(SequencedAxes):
     """configs: one EthercatConfig per axis, slave i = axis i in line order. The bus settings
     (interface, netns, emulate, timeouts, fault thresholds, period) are the first axis's; the
     identity, rated and max current are each axis's own. emulated_settings: the simulated
@@ -89,20 +89,6 @@ class EthercatAxes(DriveAxes):
         self._closed = False
 
     # -- properties -------------------------------------------------------------------------
-    @property
-    def units(self) -> tuple[ElmoUnits, ...]:
-        if any(a.units is None for a in self.axes):
-            raise DriveError("ethercat drive units are read from the drives (0x6075) in open()")
-        return tuple(a.units for a in self.axes)  # type: ignore[misc]
-
-    @property
-    def states(self) -> tuple[DriveState, ...]:
-        return tuple(a.seq.state for a in self.axes)
-
-    @property
-    def statuswords(self) -> tuple[int, ...]:
-        return tuple(a.seq.statusword for a in self.axes)
-
     @property
     def fault(self) -> str:
         """Why every axis counts as DISCONNECTED ('' while none does)."""

@@ -4,16 +4,15 @@ driver node would declare them) and its validated, typed form."""
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
-from evrr_msgs_py.params import ParameterConfigError, ParamSpec
+from evrr_msgs_py.params import ParamSpec
 
+from ..bus_config import MAX_CURRENT_KEY, PERIOD_KEY, check_bus_config
 from ..units import DriveConfigError
 
 PREFIX = "ethercat."
-PERIOD_KEY = "control_period"  # s, shared with the sim backend
-MAX_CURRENT_KEY = "max_current_a"  # A, written to 0x6073 (0: left as it is)
 PEAK_CURRENT_KEY = "peak_current"  # A, checked against the drive's units
 
 ETHERCAT_PARAM_SPECS: list[ParamSpec] = [
@@ -80,26 +79,12 @@ class EthercatConfig:
     peak_current_a: float | None = None
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            spec = _BY_NAME.get(PREFIX + f.name)
-            if spec is None:
-                continue
-            try:
-                spec.check_value(getattr(self, f.name), "ethercat backend")
-            except ParameterConfigError as exc:
-                raise DriveConfigError(spec.name, getattr(self, f.name),
-                                       spec.allowed_text()) from exc
+        check_bus_config(self, _BY_NAME, PREFIX)
         if self.dc_sync0:
             # SOEM's ec_configdc + dc_sync need DC registers the emulated slave does not have,
             # and free run is what the 1 kHz loop with one frame per period already gives.
             raise DriveConfigError("ethercat.dc_sync0", True,
                                    "false (distributed-clock SYNC0 is not implemented yet)")
-        if not isinstance(self.period_s, float | int) or isinstance(self.period_s, bool) \
-                or not 1e-4 <= self.period_s <= 0.1:
-            raise DriveConfigError(PERIOD_KEY, self.period_s, "a number in [0.0001, 0.1] s")
-        m = self.max_current_a
-        if not isinstance(m, float | int) or isinstance(m, bool) or not 0.0 <= m <= 1000.0:
-            raise DriveConfigError(MAX_CURRENT_KEY, m, "a number in [0, 1000] A")
 
     @classmethod
     def from_mapping(cls, config: Mapping[str, Any], other_keys: Iterable[str] = ()
