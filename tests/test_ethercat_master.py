@@ -189,7 +189,7 @@ def test_refused_mapping_is_a_named_configure_failure(segment):
     try:
         m.scan()
         m.require_state(AlState.PREOP)
-        bad = (o.Mapped(o.STATUSWORD, 0, 16),)  # an input as an output: the drive refuses
+        bad = (o.MappedObject(o.STATUSWORD, 0, 16),)  # an input as an output: the drive refuses
         with pytest.raises(DriveConfigError) as err:
             m.assign_pdos(0, o.RXPDO_ASSIGN, o.RXPDO_MAP, bad)
         assert "0x1600:00" in err.value.field and "0x06040041" in str(err.value)

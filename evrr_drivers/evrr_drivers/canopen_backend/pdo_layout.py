@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from canopen import objectdictionary
 from canopen.objectdictionary import ObjectDictionary, ODVariable
 
+from ..pdo_mapping import MappedObject
+
 PDO_NOT_VALID = 1 << 31
 RTR_NOT_ALLOWED = 1 << 30
 COB_ID_MASK = 0x7FF
@@ -46,26 +48,6 @@ class PdoLayoutError(ValueError):
     def __init__(self, message: str, abort_code: int) -> None:
         super().__init__(message)
         self.abort_code = abort_code  # the SDO abort code a drive answers with
-
-
-@dataclass(frozen=True, slots=True)
-class MappedObject:
-    """One mapping entry (0x16xx/0x1Axx sub 1..8): object index, sub-index, length in bits."""
-
-    index: int
-    subindex: int
-    bits: int
-
-    @property
-    def entry(self) -> int:
-        return (self.index << 16) | (self.subindex << 8) | self.bits
-
-    @classmethod
-    def from_entry(cls, value: int) -> MappedObject:
-        return cls(index=(value >> 16) & 0xFFFF, subindex=(value >> 8) & 0xFF, bits=value & 0xFF)
-
-    def __str__(self) -> str:
-        return f"0x{self.index:04X}:{self.subindex:02X}/{self.bits}"
 
 
 def od_variable(od: ObjectDictionary, index: int, subindex: int) -> ODVariable | None:

@@ -42,8 +42,8 @@ _CODES = {DType.U8: "B", DType.I8: "b", DType.U16: "H", DType.I16: "h", DType.U3
           DType.I32: "i"}
 
 # Elmo's factory mapping (position-mode objects): the master must assign its own.
-_DEFAULT_RX = (o.Mapped(o.TARGET_POSITION, 0, 32), o.Mapped(o.DIGITAL_OUTPUTS, 1, 32))
-_DEFAULT_TX = (o.Mapped(o.POSITION_ACTUAL, 0, 32), o.Mapped(o.DIGITAL_INPUTS, 0, 32))
+_DEFAULT_RX = (o.MappedObject(o.TARGET_POSITION, 0, 32), o.MappedObject(o.DIGITAL_OUTPUTS, 1, 32))
+_DEFAULT_TX = (o.MappedObject(o.POSITION_ACTUAL, 0, 32), o.MappedObject(o.DIGITAL_INPUTS, 0, 32))
 
 
 def _u(name: str, dtype: DType, value: int | bytes, rw: bool = False, pdo: bool = False
@@ -63,8 +63,8 @@ class ElmoFirmware:
         self.od.on_write = self._on_write
         self.sdo = SdoServer(self.od, layout.mbx_in.length)
         self.state = AlState.INIT
-        self._rx: tuple[struct.Struct, tuple[o.Mapped, ...]] | None = None
-        self._tx: tuple[struct.Struct, tuple[o.Mapped, ...]] | None = None
+        self._rx: tuple[struct.Struct, tuple[o.MappedObject, ...]] | None = None
+        self._tx: tuple[struct.Struct, tuple[o.MappedObject, ...]] | None = None
         self.steps = 0
         self._store_feedback(device.statusword, device.position_counts,
                              device.velocity_counts_s, device.current_permille,
@@ -130,11 +130,11 @@ class ElmoFirmware:
                                            o.SUPPORTS_CST_BIT | (1 << 7) | (1 << 8)))
         return od
 
-    def _mapping(self, pdo: int) -> tuple[o.Mapped, ...]:
+    def _mapping(self, pdo: int) -> tuple[o.MappedObject, ...]:
         n = int(self.od.get(pdo, 0))
-        return tuple(o.Mapped.from_entry(int(self.od.get(pdo, s))) for s in range(1, n + 1))
+        return tuple(o.MappedObject.from_entry(int(self.od.get(pdo, s))) for s in range(1, n + 1))
 
-    def _check_entries(self, entries: tuple[o.Mapped, ...], receive: bool) -> int:
+    def _check_entries(self, entries: tuple[o.MappedObject, ...], receive: bool) -> int:
         """Bytes of a mapping; SdoAbortError as a drive answers a mapping it cannot take."""
         total = 0
         for m in entries:
@@ -149,9 +149,9 @@ class ElmoFirmware:
             raise SdoAbortError(ABORT_PDO_LENGTH)
         return total
 
-    def _assigned(self, assign: int) -> list[o.Mapped]:
+    def _assigned(self, assign: int) -> list[o.MappedObject]:
         n = int(self.od.get(assign, 0))
-        out: list[o.Mapped] = []
+        out: list[o.MappedObject] = []
         for s in range(1, n + 1):
             out.extend(self._mapping(int(self.od.get(assign, s))))
         return out
@@ -168,7 +168,7 @@ class ElmoFirmware:
             if sub == 0:
                 if v > MAX_PDO_ENTRIES:
                     raise SdoAbortError(ABORT_VALUE_TOO_HIGH)
-                entries = tuple(o.Mapped.from_entry(int(self.od.get(index, s)))
+                entries = tuple(o.MappedObject.from_entry(int(self.od.get(index, s)))
                                 for s in range(1, v + 1))
                 self._check_entries(entries, receive)
             elif int(self.od.get(index, 0)) != 0:
@@ -220,7 +220,7 @@ class ElmoFirmware:
             self._tx = self._codec(tx)
         return 0
 
-    def _codec(self, entries: list[o.Mapped]) -> tuple[struct.Struct, tuple[o.Mapped, ...]]:
+    def _codec(self, entries: list[o.MappedObject]) -> tuple[struct.Struct, tuple[o.MappedObject, ...]]:
         fmt = "<" + "".join(_CODES[self.od.entry(m.index, m.subindex).dtype] for m in entries)
         return struct.Struct(fmt), tuple(entries)
 

@@ -240,7 +240,7 @@ class EthercatMaster:
         raise AssertionError("unreachable")
 
     def assign_pdos(self, slave: int, assign: int, pdo: int,
-                    entries: Sequence[o.Mapped]) -> None:
+                    entries: Sequence[o.MappedObject]) -> None:
         """One PDO with `entries` as the only one assigned to the SM (ETG.1020 order: assign
         count 0, mapping count 0, entries, mapping count, assign entry, assign count), all
         read back."""
@@ -252,12 +252,12 @@ class EthercatMaster:
         self.sdo_write(slave, assign, 1, "<H", pdo)
         self.sdo_write(slave, assign, 0, "<B", 1)
 
-    def read_mapping(self, slave: int, assign: int) -> list[tuple[int, list[o.Mapped]]]:
+    def read_mapping(self, slave: int, assign: int) -> list[tuple[int, list[o.MappedObject]]]:
         out = []
         for sub in range(1, self.sdo_read(slave, assign, 0, "<B") + 1):
             pdo = self.sdo_read(slave, assign, sub, "<H")
             n = self.sdo_read(slave, pdo, 0, "<B")
-            out.append((pdo, [o.Mapped.from_entry(self.sdo_read(slave, pdo, s, "<I"))
+            out.append((pdo, [o.MappedObject.from_entry(self.sdo_read(slave, pdo, s, "<I"))
                               for s in range(1, n + 1)]))
         return out
 

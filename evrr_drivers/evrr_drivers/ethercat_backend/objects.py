@@ -4,7 +4,7 @@ CANopen backend's."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from ..pdo_mapping import MappedObject
 
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
@@ -39,32 +39,12 @@ CIA402_PROFILE = 402
 SUPPORTS_CST_BIT = 1 << 9
 
 
-@dataclass(frozen=True, slots=True)
-class Mapped:
-    """One PDO mapping entry (0x16xx/0x1Axx sub n): index, sub-index, bits."""
-
-    index: int
-    subindex: int
-    bits: int
-
-    @property
-    def entry(self) -> int:
-        return (self.index << 16) | (self.subindex << 8) | self.bits
-
-    @classmethod
-    def from_entry(cls, value: int) -> Mapped:
-        return cls((value >> 16) & 0xFFFF, (value >> 8) & 0xFF, value & 0xFF)
-
-    def __str__(self) -> str:
-        return f"0x{self.index:04X}:{self.subindex:02X}/{self.bits}"
-
-
 # The master's cyclic layout: CST torque command out; state, feedback and error code in.
-RXPDO_OBJECTS = (Mapped(CONTROLWORD, 0, 16), Mapped(TARGET_TORQUE, 0, 16))
+RXPDO_OBJECTS = (MappedObject(CONTROLWORD, 0, 16), MappedObject(TARGET_TORQUE, 0, 16))
 TXPDO_OBJECTS = (
-    Mapped(STATUSWORD, 0, 16),
-    Mapped(POSITION_ACTUAL, 0, 32),
-    Mapped(VELOCITY_ACTUAL, 0, 32),
-    Mapped(CURRENT_ACTUAL, 0, 16),
-    Mapped(ERROR_CODE, 0, 16),
+    MappedObject(STATUSWORD, 0, 16),
+    MappedObject(POSITION_ACTUAL, 0, 32),
+    MappedObject(VELOCITY_ACTUAL, 0, 32),
+    MappedObject(CURRENT_ACTUAL, 0, 16),
+    MappedObject(ERROR_CODE, 0, 16),
 )
