@@ -36,7 +36,6 @@ import os
 import platform
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -55,6 +54,7 @@ from tests.benchmarks.cli_types import (  # noqa: E402
     positive_float,
     sched_priority,
 )
+from tests.benchmarks.spun_node import SpunNode  # noqa: E402
 
 DEFAULT_AXES = (1, 4, 14)
 MAX_AXES = 64
@@ -332,11 +332,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     os.environ["ROS_DOMAIN_ID"] = str(args.domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_STATIC_PEERS", None)
-    import rclpy
     from evrr_drivers.driver.cycle import raw_publish
     from evrr_drivers.loop_stats import LoopStats
     from evrr_drivers.rt_loop import PeriodicLoop, RtSettings
-    from rclpy.executors import SingleThreadedExecutor
 
     from evrr_msgs_py import topics
 
@@ -350,19 +348,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     names = [topics.MOTOR_STATE.name] if driver_form else [TOPIC.format(i) for i in range(n_max)]
     subscriber = _start_subscriber(names) if args.subscriber else None
     received: int | None = None
-    rclpy.init()
-    node = rclpy.create_node("bench_axes")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    node.create_timer(1.0, lambda: None)  # the driver's 1 Hz diagnostics timer, in spirit
-    stop = threading.Event()
-
-    def spin() -> None:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
+    ros = SpunNode("bench_axes")
+    node = ros.node
     def pub(spec, name: str | None = None):
         return node.create_publisher(spec.msg_type, name or spec.name, spec.qos)
 
@@ -409,17 +396,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             print(f"  {done / args.rate:.1f}/{total_cycles / args.rate:.1f} s per variant",
                   file=sys.stderr, flush=True)
     finally:
-        stop.set()
-        spinner.join(timeout=2.0)
+        ros.stop_spinning()
         for a in variants:
             for state in a.states():
                 a.states_at_end[state] = a.states_at_end.get(state, 0) + 1
             a.close()
         if subscriber is not None:
             received = _stop_subscriber(subscriber)
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
+        ros.close()
     bare_r = bare.result()
     bare_cpu = bare.thread_cpu_ns / max(1, bare_r["cycles"])
     results = [axes_result(a, bare_r, bare_cpu, args.rate) for a in variants]

@@ -28,7 +28,6 @@ import os
 import platform
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -39,6 +38,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from tests.benchmarks.cli_types import domain_id, positive_float, sched_priority  # noqa: E402
+from tests.benchmarks.spun_node import SpunNode  # noqa: E402
 
 TARGET_P99_DELTA_US = 100.0
 TARGET_OVERRUN_RATIO = 2.0
@@ -163,10 +163,8 @@ def _driver_cycle(node, period_ns: int):
 def run(args: argparse.Namespace) -> dict:
     os.environ["ROS_DOMAIN_ID"] = str(args.domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    import rclpy
     from evrr_drivers.loop_stats import LoopStats
     from evrr_drivers.rt_loop import PeriodicLoop, RtSettings
-    from rclpy.executors import SingleThreadedExecutor
 
     period_ns = 1_000_000
     settings = RtSettings(period_ns=period_ns, sched_priority=args.sched_priority,
@@ -178,19 +176,8 @@ def run(args: argparse.Namespace) -> dict:
                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                       text=True)
         subscriber.stdout.readline()  # "ready"
-    rclpy.init()
-    node = rclpy.create_node("bench_driver_loop")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    node.create_timer(1.0, lambda: None)  # the node's 1 Hz diagnostics timer, in spirit
-    stop = threading.Event()
-
-    def spin() -> None:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
+    ros = SpunNode("bench_driver_loop")
+    node = ros.node
     cycle, drive = _driver_cycle(node, period_ns)
     if subscriber is not None:  # let the subscriber match before measuring
         deadline = time.monotonic() + 10.0
@@ -218,12 +205,9 @@ def run(args: argparse.Namespace) -> dict:
             done += n
             print(f"  {done / 1000:.0f}/{total_cycles / 1000:.0f} s", file=sys.stderr, flush=True)
     finally:
-        stop.set()
-        spinner.join(timeout=2.0)
+        ros.stop_spinning()
         drive.close()
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
+        ros.close()
         if subscriber is not None:
             subscriber.terminate()
             subscriber.wait(timeout=10.0)
