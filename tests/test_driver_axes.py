@@ -54,7 +54,7 @@ from evrr_msgs_py.params import ParameterConfigError
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from tests.support.ros_processes import DOMAINS, VENV_BIN, NodeProcess, ros_env
+from tests.support.ros_processes import DOMAINS, VENV_BIN, NodeProcess, ros_env, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -258,8 +258,15 @@ def test_four_emulated_canopen_axes_ten_seconds_one_sync_per_period() -> None:
 
         try:
             first, sent = _run_ten_seconds(r, on_cycle=sniff)
-            time.sleep(0.2)  # the last copies on their way to the sniffer
-            sniff(0)
+            # A slave's thread may still be copying its last TPDOs to the sniffer's queue after
+            # the master took them: wait until every SYNC seen has its 2 TPDOs per node.
+            per_sync = 2 * len(NODE_IDS)
+
+            def caught_up() -> bool:
+                sniff(0)
+                return len(drives) >= per_sync * master.count(0x80)
+
+            assert wait_until(caught_up, 10.0), (len(drives), master.count(0x80))
         finally:
             sniffer.shutdown()
         counters = [dataclasses.replace(s.counters) for s in slaves]  # before close() adds

@@ -204,8 +204,7 @@ def test_slave_falling_to_safeop_error_is_a_fault_with_its_al_status_code(segmen
         drive.request(DriveRequestKind.ENABLE)
         for _ in range(5):
             drive.exchange(0.0)
-        segment.fail_slaves()
-        time.sleep(0.05)
+        segment.fail_slaves()  # returns once the slaves have fallen
         for n in range(1, 30):  # noqa: B007 - n is the cycle count checked below
             fb = drive.exchange(5.0)
             if fb.state is DriveState.DISCONNECTED:

@@ -60,27 +60,39 @@ class EmulatedSegment:
             raise
         return self
 
-    def _wait_ready(self) -> None:
+    def _wait_line(self, prefix: str, timeout_s: float) -> bool:
+        """Read the emulator's output until a line starting with prefix (True), its end or
+        the timeout (False)."""
         proc = self.process
         assert proc is not None and proc.stdout is not None
-        deadline = time.monotonic() + READY_TIMEOUT_S
+        deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             ready, _, _ = select.select([proc.stdout], [], [], 0.1)
             if ready:
                 line = proc.stdout.readline()
-                if line.startswith("ready "):
-                    return
+                if line.startswith(prefix):
+                    return True
                 if not line:
-                    break
+                    return False
             if proc.poll() is not None:
-                break
+                return False
+        return False
+
+    def _wait_ready(self) -> None:
+        if self._wait_line("ready ", READY_TIMEOUT_S):
+            return
+        proc = self.process
         err = proc.stderr.read() if proc.poll() is not None and proc.stderr else ""
         raise LinkError(f"the EtherCAT emulator did not start: {err.strip() or 'no ready line'}")
 
     def fail_slaves(self) -> None:
-        """Every emulated slave falls to SAFEOP+ERROR (AL status code 0x001B)."""
-        if self.process is not None:
-            os.kill(self.process.pid, signal.SIGUSR1)
+        """Every emulated slave falls to SAFEOP+ERROR (AL status code 0x001B); returns once the
+        emulator says the slaves have fallen (its 'failed' line), not after a guessed delay."""
+        if self.process is None:
+            return
+        os.kill(self.process.pid, signal.SIGUSR1)
+        if not self._wait_line("failed", READY_TIMEOUT_S):
+            raise LinkError("the EtherCAT emulator did not confirm the slaves' failure")
 
     def stop(self) -> None:
         proc, self.process = self.process, None

@@ -14,7 +14,8 @@ not answer while the master waits for the answer.
         [--product-code 0x30924] [--watchdog-ms 100] [--rt-priority 0] [--set q2_0=-2.0 ...]
 
 prints one line 'ready {json}' once bound; SIGTERM/SIGINT stop it (exit 0); SIGUSR1 makes
-every slave report a sync-manager watchdog error (SAFEOP+ERROR, AL status code 0x001B).
+every slave report a sync-manager watchdog error (SAFEOP+ERROR, AL status code 0x001B) and
+prints 'failed' once they do.
 Bad arguments, an unknown interface or namespace: a message and exit 2.
 """
 
@@ -128,6 +129,7 @@ class RawSocketServer:
             if self.fail_requested:
                 self.fail_requested = False
                 chain.fail_all()
+                print("failed", flush=True)  # emulated_link.fail_slaves waits for it
             chain.tick()
 
     def close(self) -> None:
