@@ -21,6 +21,8 @@
   <!-- MuJoCo (sim_mujoco: the independent physics engine, physics_crosscheck) comes from pip
        (ros2_ws/requirements.lock), not apt: rosdep's pip key. -->
   <exec_depend>python3-mujoco-pip</exec_depend>
+  <!-- numba: the plant's compiled kernel (model/plant_kernel.py), the 1 kHz budget. -->
+  <exec_depend>python3-numba</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

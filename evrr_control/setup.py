@@ -22,8 +22,10 @@ setup(
     # ros-jazzy-* wheels elsewhere (ros2_ws/requirements.lock); not listed here so
     # that an apt ROS install is not shadowed by pip.
     # mujoco: the sim_mujoco engine only, imported lazily (the rest works without it).
+    # numba: the plant's compiled kernel (model/plant_kernel.py; the 1 kHz budget, issue 10),
+    # imported on the first plant built; without it the same code runs as Python, slower.
     install_requires=["numpy", "scipy", "matplotlib", "PyYAML", "mcap", "rosbags", "mujoco",
-                      "evrr_msgs_py"],
+                      "numba", "evrr_msgs_py"],
     python_requires=">=3.11",
     zip_safe=True,
     maintainer="EVRR-K developers",

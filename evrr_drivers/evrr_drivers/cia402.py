@@ -383,6 +383,8 @@ class PowerSequencer:
 
     def _controlword(self, state: DriveState, statusword: int | None) -> int:
         goal = self._goal
+        if goal is _G_ENABLE and state is _ENABLED:
+            return ENABLE_OPERATION  # the period's usual case first (as below)
         if goal is _G_FAULT_RESET:
             if state is _FAULT:
                 # A rising edge needs bit 7 low in the previous period.

@@ -155,11 +155,13 @@ class PositionUnwrapper:
         self._total = 0
 
     def update(self, raw: int) -> int:
-        if self._last is None:
-            self._total = int(raw)
-        else:
-            self._total += counts_delta(raw, self._last)
-        self._last = int(raw)
+        raw = int(raw)
+        last = self._last
+        if last is None:
+            self._total = raw
+        else:  # counts_delta inlined (every axis, every period)
+            self._total += ((raw - last - INT32_MIN) & UINT32_MAX) + INT32_MIN
+        self._last = raw
         return self._total
 
 

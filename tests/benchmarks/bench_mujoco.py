@@ -108,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
             best["integrator"] = plant.integrator
         else:
             best["substeps_per_period"] = pf.plant_params.substeps
-            best["integrator"] = "RK4 (own, pure Python floats)"
+            best["integrator"] = ("RK4 (own, numba-compiled kernel)" if plant.compiled
+                                  else "RK4 (own, pure Python floats)")
         doc_engines[name] = best
     default = f"mujoco_{substeps[0]}"
     plant_rate = doc_engines["plant"]["periods_per_cpu_s"]

@@ -31,7 +31,11 @@ period; deterministic, pure-float inner loop (no arrays allocated per step).  Fo
 budget the right-hand side is fused (the leg's terms as polynomials in 1 + cos q2, k(q2)
 inlined) and the substeps without a phase switch run in locals with the evaluation inlined; the
 algorithm is unchanged, within 1e-9 of the reference it replaced over a whole jump
-(tests/test_model_plant_reference.py keeps that reference).
+(tests/test_model_plant_reference.py keeps that reference).  That right-hand side and the
+substep loop live in plant_kernel as functions of a constants vector, compiled by numba for a
+ball screw on a crank and a fixed ratio (a step ~4 us instead of ~95 us in CPython; the same
+statements, bit for bit the Python execution's numbers: tests/test_model_plant_kernel.py), and
+one kernel call covers a period without a phase switch.
 """
 
 from __future__ import annotations
@@ -39,10 +43,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
+import numpy as np
+
+from . import plant_kernel
 from .errors import ModelParameterError
 from .leg import Leg
-from .mechanism import FixedRatio, Transmission, make_transmission, ratio_function
+from .mechanism import BallScrewCrank, FixedRatio, Transmission, make_transmission, ratio_function
 from .motor import MotorModel
 from .params import PLATFORM_1DOF, PlantParams, _positive, check_knee_angle
 
@@ -77,7 +85,10 @@ class PlatformPlant:
     """The simulated platform: step(motor_torque) advances exactly dt."""
 
     def __init__(self, leg: Leg, transmission: Transmission, motor: MotorModel,
-                 params: PlantParams, dt: float = 1e-3, q2_0: float = -2.27) -> None:
+                 params: PlantParams, dt: float = 1e-3, q2_0: float = -2.27,
+                 jit: bool = True) -> None:
+        """jit: the right-hand side compiled where it can be (plant_kernel.compiled());
+        False runs the same functions as Python (the same numbers, ~40x slower)."""
         self.leg = leg
         self.transmission = transmission
         self.motor = motor
@@ -102,7 +113,10 @@ class PlatformPlant:
         self._k_hs = params.hard_stop_stiffness
         self._d_hs = params.hard_stop_damping
         self._e = params.ground_restitution
-        self._accel, self._run, self._kin = self._build_accel()
+        self._accel, self._run, self._kin, self._period = self._build_accel(jit)
+        # A subclass that changes how substeps are taken (e.g. ablation's HeldFootPlant) gets
+        # step()'s substep loop, not the one-call period that inlines _substeps.
+        self._one_call = type(self)._substeps is PlatformPlant._substeps
         self.reset(q2_0)
 
     @classmethod
@@ -114,244 +128,62 @@ class PlatformPlant:
                    params if params is not None else PLATFORM_1DOF["plant"](), dt, q2_0)
 
     # -- dynamics ---------------------------------------------------------------------------
-    def _build_accel(self) -> tuple[Callable[[float, float, float, float, bool],
-                                             tuple[float, float, float]],
-                                    Callable[..., tuple[float, float, float, float, float,
-                                                        float, int]],
-                                    Callable[[float], tuple[float, float, float, float]]]:
-        """The right-hand side as closures over constants: (accel, run, kin).
+    def _build_accel(self, jit: bool = True) -> tuple[Callable[..., tuple[float, ...]], ...]:
+        """The right-hand side bound to this plant's constants: (accel, run, kin, period), from
+        plant_kernel (one source, compiled by numba where it can be).
 
         Fused for the 1 kHz path: the leg's terms as polynomials in e = 1 + cos q2
         (Leg.plant_coefficients) and, for a ball screw on a crank (stroke_law) or a fixed
         ratio, k and k' inlined, so an evaluation is one cos, one sin, two sqrt and ~70 float
-        operations with no call or tuple in between (the former calls into
-        Leg.make_plant_terms and ratio_and_derivative, with the terms accel dropped, cost
-        about as much again).  Other transmissions are called (ratio_and_derivative, or
-        ratio and ratio_derivative).
+        operations with no call or tuple in between.  Those two transmissions run compiled
+        (plant_kernel.compiled(): ~2 us a step where CPython takes ~95 us); any other
+        transmission, or no numba, runs the same functions as Python (others' k, k' called:
+        ratio_and_derivative, or ratio and ratio_derivative).
         run integrates substeps of one phase with accel's stance / flight branch inlined (they
-        must stay the same statements: the fast path and _advance then give the same numbers;
-        one body for both phases measured within 3 % of a copy per phase); kin gives the reported
-        kinematics (PlantState).
+        must stay the same statements: the fast path and _advance then give the same numbers);
+        kin gives the reported kinematics (PlantState); period is step()'s common period in
+        one call.
         """
         co = self.leg.plant_coefficients()
-        L12, H0, H1, P0, Ps, K1, K2 = co.L12, co.H0, co.H1, co.P0, co.Ps, co.K1, co.K2
-        N0, N1, N2, N3 = co.N0, co.N1, co.N2, co.N3
-        dN2, dN3 = 2.0 * N2, 3.0 * N3  # N'(e) = N1 + dN2 e + dN3 e^2
-        T0, Ts = L12 * P0, L12 * Ps  # L12 P = T0 + Ts e
-        nL12, L4 = -L12, 4.0 * L12
-        ratio = self._ratio
+        L12 = co.L12
         law = getattr(self.transmission, "stroke_law", None)
         crank = law is not None
         fixed = not crank and isinstance(self.transmission, FixedRatio)
-        k_fixed = self.transmission.k if fixed else 0.0
-        A = B = C1 = nC1 = C2 = cd = sd = 0.0
-        rotated = False
+        tr = self.transmission
+        # kin's theta_m repeats these two classes' motor_angle (their homing constants)
+        homed = isinstance(tr, BallScrewCrank | FixedRatio)
+        A = B = C1 = C2 = delta = c_mot = 0.0
         if crank:
             # th = q2 + pi - delta: sin th = -sin(q2 - delta), cos th = -cos(q2 - delta);
             # k = c (B/2) sin th / L, k' = c (B/2) (cos th / L - (B/2) sin^2 th / L^3).
             A, B, c_mot, delta = law
             C1 = c_mot * 0.5 * B
-            nC1, C2 = -C1, C1 * 0.5 * B
-            cd, sd, rotated = math.cos(delta), math.sin(delta), delta != 0.0
-        M, Mg, Jr, Jr2 = self._M, self._Mg, self._Jr, 2.0 * self._Jr
-        g, m3, inv_m = self.params.g, co.m3, 1.0 / self._M
-        eta, inv_eta = self._eta, self._inv_eta
-        cv, cc, v_eps = self._cv, self._cc, self._v_eps
-        q_min, q_max, k_hs, d_hs = self._q_min, self._q_max, self._k_hs, self._d_hs
-        cos, sin, sqrt = math.cos, math.sin, math.sqrt
-
-        def accel(q: float, qd: float, yad: float, tau_m: float,
-                  flight: bool) -> tuple[float, float, float]:
-            """(q2_dd, y_a_dd, ground force) at one state."""
-            cq = cos(q)
-            sq = sin(q)
-            e = 1.0 + cq
-            ih = 1.0 / sqrt(H0 + H1 * e)
-            iH = ih * ih
-            hp = nL12 * sq * ih
-            t = (T0 + Ts * e) * iH
-            g1 = ih * (K1 - t)  # M dy_CoM/de
-            MJ = -sq * g1
-            N = ((N3 * e + N2) * e + N1) * e + N0
-            iH2 = iH * iH
-            if crank:
-                if rotated:  # cos, sin of (q2 - delta)
-                    cth, sth = cq * cd + sq * sd, sq * cd - cq * sd
-                else:
-                    cth, sth = cq, sq
-                iL2 = 1.0 / (A + B * cth)
-                iL = sqrt(iL2)
-                k = nC1 * sth * iL
-                kp = -iL * (C1 * cth + C2 * sth * sth * iL2)
-            elif fixed:
-                k, kp = k_fixed, 0.0
-            else:
-                k, kp = ratio(q)
-            m = N * iH2 + Jr * k * k
-            dm = sq * iH2 * (L4 * N * iH - ((dN3 * e + dN2) * e + N1)) + Jr2 * k * kp
-            tau = k * tau_m * (eta if tau_m * qd >= 0.0 else inv_eta)
-            if q < q_min:
-                t_hs = k_hs * (q_min - q) - d_hs * qd
-                if t_hs > 0.0:
-                    tau += t_hs
-            elif q > q_max:
-                t_hs = -k_hs * (q - q_max) - d_hs * qd
-                if t_hs < 0.0:
-                    tau += t_hs
-            vh = yad + hp * qd  # hip vertical speed
-            f_fr = -(cv * vh + cc * vh / (abs(vh) + v_eps))
-            qd2 = qd * qd
-            fq = tau + f_fr * hp - g * MJ - 0.5 * dm * qd2
-            MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1  # M dJ/dq2
-            if not flight:
-                qdd = fq / m
-                return qdd, 0.0, MJ * qdd + MJp * qd2 + Mg - f_fr
-            fy = f_fr - Mg - MJp * qd2
-            inv_det = 1.0 / (M * m - MJ * MJ)
-            return (M * fq - MJ * fy) * inv_det, (m * fy - MJ * fq) * inv_det, 0.0
-
-        consts = (H0, H1, K1, K2, N0, N1, N2, N3, dN2, dN3, T0, Ts, nL12, L4, crank, fixed,
-                  k_fixed, rotated, A, B, C1, nC1, C2, cd, sd, M, Mg, Jr, Jr2, g, eta, inv_eta,
-                  cv, cc, v_eps, q_min, q_max, k_hs, d_hs)
-
-        def run(flight: bool, q: float, qd: float, ya: float, yad: float, a1: float,
-                fg0: float, h: float, tau_m: float,
-                n: int) -> tuple[float, float, float, float, float, float, int]:
-            """Up to n RK4 substeps of one phase; returns (q, qd, ya, yad, a1, fg0, substeps
-            left).  Stance (flight False; ya = yad = 0, returned as given): from (q, qd) whose
-            first stage (q2_dd a1, ground force fg0) is known, the end of a substep evaluated
-            for the take-off test and returned as the next first stage; stops before a substep
-            that starts or ends with the ground force <= 0 (take-off).  Flight (a1, fg0 unused):
-            stops before a substep that ends below the ground (touchdown).  _advance redoes the
-            substep it stopped before and locates the event.
-
-            The right-hand side is accel's stance / flight branch, statement for statement (the
-            same numbers), written once inside a loop over the stages and with every constant
-            a local: no call per evaluation.
-            """
-            (H0, H1, K1, K2, N0, N1, N2, N3, dN2, dN3, T0, Ts, nL12, L4, crank, fixed,
-             k_fixed, rotated, A, B, C1, nC1, C2, cd, sd, M, Mg, Jr, Jr2, g, eta, inv_eta,
-             cv, cc, v_eps, q_min, q_max, k_hs, d_hs) = consts
-            hh = 0.5 * h
-            s = h / 6.0
-            b = b1 = a2 = b2 = a3 = b3 = qd2 = qd3 = yds = yd2 = yd3 = fg1 = 0.0
-            while n:
-                if flight:
-                    qs, qds, yds = q, qd, yad  # stage 1
-                    stage = 1
-                elif fg0 > 0.0:
-                    qs, qds = q + hh * qd, qd + hh * a1  # stage 2 (stage 1 known)
-                    stage = 2
-                else:
-                    break
-                while True:
-                    cq = cos(qs)
-                    sq = sin(qs)
-                    e = 1.0 + cq
-                    ih = 1.0 / sqrt(H0 + H1 * e)
-                    iH = ih * ih
-                    hp = nL12 * sq * ih
-                    t = (T0 + Ts * e) * iH
-                    g1 = ih * (K1 - t)
-                    MJ = -sq * g1
-                    N = ((N3 * e + N2) * e + N1) * e + N0
-                    iH2 = iH * iH
-                    if crank:
-                        if rotated:
-                            cth, sth = cq * cd + sq * sd, sq * cd - cq * sd
-                        else:
-                            cth, sth = cq, sq
-                        iL2 = 1.0 / (A + B * cth)
-                        iL = sqrt(iL2)
-                        k = nC1 * sth * iL
-                        kp = -iL * (C1 * cth + C2 * sth * sth * iL2)
-                    elif fixed:
-                        k, kp = k_fixed, 0.0
-                    else:
-                        k, kp = ratio(qs)
-                    m = N * iH2 + Jr * k * k
-                    dm = sq * iH2 * (L4 * N * iH - ((dN3 * e + dN2) * e + N1)) + Jr2 * k * kp
-                    tau = k * tau_m * (eta if tau_m * qds >= 0.0 else inv_eta)
-                    if qs < q_min:
-                        t_hs = k_hs * (q_min - qs) - d_hs * qds
-                        if t_hs > 0.0:
-                            tau += t_hs
-                    elif qs > q_max:
-                        t_hs = -k_hs * (qs - q_max) - d_hs * qds
-                        if t_hs < 0.0:
-                            tau += t_hs
-                    vh = yds + hp * qds if flight else hp * qds
-                    f_fr = -(cv * vh + cc * vh / (abs(vh) + v_eps))
-                    qdsq = qds * qds
-                    fq = tau + f_fr * hp - g * MJ - 0.5 * dm * qdsq
-                    if flight:
-                        MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1
-                        fy = f_fr - Mg - MJp * qdsq
-                        inv_det = 1.0 / (M * m - MJ * MJ)
-                        a = (M * fq - MJ * fy) * inv_det
-                        b = (m * fy - MJ * fq) * inv_det
-                        if stage == 1:
-                            a1, b1 = a, b
-                            qs, qds, yds = q + hh * qd, qd + hh * a, yad + hh * b
-                        elif stage == 2:
-                            a2, b2, qd2, yd2 = a, b, qds, yds
-                            qs, qds, yds = q + hh * qds, qd + hh * a, yad + hh * b
-                        elif stage == 3:
-                            a3, b3, qd3, yd3 = a, b, qds, yds
-                            qs, qds, yds = q + h * qds, qd + h * a, yad + h * b
-                        else:
-                            break
-                    else:
-                        a = fq / m
-                        if stage == 2:
-                            a2, qd2 = a, qds
-                            qs, qds = q + hh * qds, qd + hh * a
-                        elif stage == 3:
-                            a3, qd3 = a, qds
-                            qs, qds = q + h * qds, qd + h * a
-                        elif stage == 4:  # the substep's end, evaluated next
-                            qs = q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qds)
-                            qds = qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a)
-                        else:
-                            MJp = sq * sq * (nL12 * ih * iH * (K2 - 3.0 * t)) - cq * g1
-                            fg1 = MJ * a + MJp * qdsq + Mg - f_fr
-                            break
-                    stage += 1
-                if flight:
-                    ya1 = ya + s * (yad + 2.0 * yd2 + 2.0 * yd3 + yds)
-                    if ya1 < 0.0:
-                        break  # touchdown inside this substep
-                    q, qd, ya, yad = (q + s * (qd + 2.0 * qd2 + 2.0 * qd3 + qds),
-                                      qd + s * (a1 + 2.0 * a2 + 2.0 * a3 + a), ya1,
-                                      yad + s * (b1 + 2.0 * b2 + 2.0 * b3 + b))
-                else:
-                    if fg1 <= 0.0:
-                        break  # take-off inside this substep
-                    q, qd, a1, fg0 = qs, qds, a, fg1
-                n -= 1
-            return q, qd, ya, yad, a1, fg0, n
-
-        def kin(q: float) -> tuple[float, float, float, float]:
-            """(y_CoM above the foot, J, hip height above the foot, k) at q2."""
-            cq = cos(q)
-            sq = sin(q)
-            e = 1.0 + cq
-            H = H0 + H1 * e
-            ih = 1.0 / sqrt(H)
-            if crank:
-                if rotated:
-                    cth, sth = cq * cd + sq * sd, sq * cd - cq * sd
-                else:
-                    cth, sth = cq, sq
-                k = nC1 * sth / sqrt(A + B * cth)
-            elif fixed:
-                k = k_fixed
-            else:
-                k = ratio(q)[0]
-            return ((P0 + Ps * e + m3 * H) * ih * inv_m,
-                    -sq * ih * (K1 - (T0 + Ts * e) * ih * ih) * inv_m, H * ih, k)
-
-        return accel, run, kin
+            C2 = C1 * 0.5 * B
+        c = plant_kernel.consts(
+            H0=co.H0, H1=co.H1, K1=co.K1, K2=co.K2, N0=co.N0, N1=co.N1, N2=co.N2, N3=co.N3,
+            dN2=2.0 * co.N2, dN3=3.0 * co.N3,  # N'(e) = N1 + dN2 e + dN3 e^2
+            T0=L12 * co.P0, Ts=L12 * co.Ps,  # L12 P = T0 + Ts e
+            nL12=-L12, L4=4.0 * L12, crank=crank, fixed=fixed,
+            k_fixed=self.transmission.k if fixed else 0.0, rotated=crank and delta != 0.0,
+            A=A, B=B, C1=C1, nC1=-C1, C2=C2, cd=math.cos(delta), sd=math.sin(delta),
+            M=self._M, Mg=self._Mg, Jr=self._Jr, Jr2=2.0 * self._Jr, g=self.params.g,
+            eta=self._eta, inv_eta=self._inv_eta, cv=self._cv, cc=self._cc,
+            v_eps=self._v_eps, q_min=self._q_min, q_max=self._q_max, k_hs=self._k_hs,
+            d_hs=self._d_hs, P0=co.P0, Ps=co.Ps, m3=co.m3, inv_m=1.0 / self._M,
+            # motor_angle's homing: the stroke at q2_ref (crank), q2_ref (fixed)
+            delta=delta, c_mot=c_mot,
+            L_ref=tr._stroke_ref if homed and crank else 0.0,
+            q2_ref=tr.homing.q2_ref if homed else 0.0,
+            theta_ref=tr.homing.motor_angle_ref if homed else 0.0)
+        fast = plant_kernel.compiled() if jit and (crank or fixed) else None
+        self.compiled = fast is not None
+        self._theta_from_kin = homed
+        if fast is not None:
+            vec = np.array(c, dtype=np.float64)  # numba takes an array cheaply, not a tuple
+            return tuple(partial(f, vec) for f in fast)  # type: ignore[return-value]
+        ratio = None if crank or fixed else self._ratio
+        return tuple(partial(f, c, ratio=ratio) for f in (
+            plant_kernel.accel, plant_kernel.run, plant_kernel.kin, plant_kernel.period))
 
     def _rk4_stance(self, q: float, qd: float, h: float, tau_m: float,
                     a1: float) -> tuple[float, float]:
@@ -499,14 +331,38 @@ class PlatformPlant:
             self._k1 = None  # the cached first stage was computed with the old torque
         self._last_tau_m = tau_m
         h = self._h
-        n = self._n_sub
-        while n:
-            # Substeps without a phase switch in locals; the one with a switch by _advance.
-            n = self._substeps(h, tau_m, n)
-            if n:
-                self._advance(h, tau_m)
-                n -= 1
+        if not self._one_call:
+            n = self._n_sub
+            while n:
+                n = self._substeps(h, tau_m, n)
+                if n:
+                    self._advance(h, tau_m)
+                    n -= 1
+            self._t += self.dt
+            self._state = self._make_state(tau_m)
+            return self._state
+        # The common period in one kernel call (the first stage in stance when not cached,
+        # the substeps without a phase switch, the kinematics at the end); after a switch,
+        # the substep with it by _advance and the rest as before.
+        k1 = self._k1
+        a1, fg0 = (0.0, 0.0) if k1 is None else k1
+        contact = self._contact
+        (q, qd, ya, yad, a1, fg0, n, ycom, J, hip, k, theta_m) = self._period(
+            not contact, self._q, self._qd, self._ya, self._yad, a1, fg0, k1 is None, h,
+            tau_m, self._n_sub)
+        self._q, self._qd, self._ya, self._yad = q, qd, ya, yad
+        if contact:
+            self._k1 = (a1, fg0)
         self._t += self.dt
+        if not n:
+            self._state = self._state_from(tau_m, ycom, J, hip, k, theta_m)
+            return self._state
+        while n:
+            # The substep with a phase switch by _advance; substeps without one in locals.
+            self._advance(h, tau_m)
+            n -= 1
+            if n:
+                n = self._substeps(h, tau_m, n)
         self._state = self._make_state(tau_m)
         return self._state
 
@@ -515,8 +371,14 @@ class PlatformPlant:
         return self._state
 
     def _make_state(self, tau_m: float) -> PlantState:
+        return self._state_from(tau_m, *self._kin(self._q))
+
+    def _state_from(self, tau_m: float, ycom: float, J: float, h: float, k: float,
+                    theta_m: float) -> PlantState:
+        """The PlantState of the present state from kin's values at its q2."""
         q, qd, ya, yad, contact = self._q, self._qd, self._ya, self._yad, self._contact
-        ycom, J, h, k = self._kin(q)
+        if not self._theta_from_kin:
+            theta_m = float(self.transmission.motor_angle(q))
         tau_j = k * tau_m * (self._eta if tau_m * qd >= 0.0 else self._inv_eta)  # as accel's
         if contact:
             # After a stance substep the cache holds accel's ground force at this very state
@@ -529,7 +391,7 @@ class PlatformPlant:
             f_g = 0.0
         # positional: a keyword call of the 15-field dataclass costs twice as much
         return PlantState(
-            self._t, q, qd, float(self.transmission.motor_angle(q)), k * qd, ya + ycom,
+            self._t, q, qd, theta_m, k * qd, ya + ycom,
             yad + J * qd, ya + h, contact, f_g, STANCE if contact else FLIGHT,
             q < self._q_min or q > self._q_max, ya, yad, tau_j)
 

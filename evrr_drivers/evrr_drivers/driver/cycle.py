@@ -14,42 +14,42 @@ every axis. Commands come through channels, each with its slot, selector and wat
 from __future__ import annotations
 
 import collections
-import math
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
 
-from evrr_control.recording.recorder import CdrTemplate, serialize_for_bag
+from evrr_control.recording.recorder import serialize_for_bag
 from evrr_msgs_py.drive import (
-    MOTOR_JOINT,
-    CurrentCommand,
     DriveRequestKind,
     DriveState,
     DriveStatus,
     MotorState,
-    MotorStates,
     joint_name,
 )
-from evrr_msgs_py.sim import SimTruth
 
 from ..backends import DriveAxes, as_axes
 from ..cia402 import _DISCONNECTED, _ENABLED, _FAULTED
-from ..command_slot import (
-    _LATE_APPLIED,
-    _LATE_DROPPED,
-    _NON_FINITE,
-    _NONE,
-    _ON_TIME,
-    CommandSelector,
-    CommandSlot,
-    Outcome,
-)
+from ..command_slot import _LATE_APPLIED, _NON_FINITE, _NONE, _ON_TIME, CommandSlot
 from ..drive import Drive, DriveFeedback
 from ..loop_stats import CommandStats
 from ..watchdog import Watchdog
+from .commands import AxesSelector, Channel, Channels, build_channels, parse_axes_command
 from .config import DriverConfig
 
+# Split out (one job per module), importable from here as before: the messages' CDR
+# templates (cycle_messages) and the command sources (commands).
+from .cycle_messages import (
+    _STAMP_END,
+    Publish,
+    _command_cdr,
+    _state_cdr,
+    _truth_cdr,
+    _truth_values,  # noqa: F401 (imported from here by tests)
+    _values_of_sim_truth,
+    raw_publish,
+)
+
 CycleHook = Callable[[MotorState], "float | None"]
+Log = Callable[[str, str], None]  # (level 'info'|'warn'|'error', text)
 # Statusword bits that may change every cycle (warning, target reached, internal limit):
 # a change of only these does not republish DriveStatus.
 _PER_CYCLE_STATUS_BITS = 0x0080 | 0x0400 | 0x0800
@@ -57,121 +57,9 @@ _STATUS_MASK = ~_PER_CYCLE_STATUS_BITS
 # The enum members the cycle compares with every period (_ENABLED, _NONE, ...) are module
 # globals of cia402 / command_slot: `DriveState.X` is slow on CPython 3.11.
 CLAMP_WARN_PERIOD_NS = 1_000_000_000
-_STAMP_END = 12  # CDR: 4 bytes of encapsulation, then header.stamp (sec, nanosec)
-_isfinite = math.isfinite
 
-
-# Every message of the cycle goes out as exact CDR bytes packed in one struct call (CdrTemplate,
-# a microsecond or two, where filling and publishing a message object costs ~14 us), with
-# zeroed padding: a serialized message object carries whatever the middleware's buffer held
-# before in its padding bytes, so two identical runs would not record identical bytes.
-def _state_cdr(joints: Sequence[str] = (MOTOR_JOINT,)) -> CdrTemplate:
-    """Values per axis in axis order: (angle, speed, Iq) of axis 0, then of axis 1, ..."""
-    joints = tuple(joints)
-    return CdrTemplate(lambda st, v: MotorStates(st, joints, tuple(v[0::3]), tuple(v[1::3]),
-                                                 tuple(v[2::3])).to_msg(), 3 * len(joints))
-
-
-def _command_cdr(joint: str = MOTOR_JOINT) -> CdrTemplate:
-    def build(stamp_ns: int, values) -> Any:
-        msg = CurrentCommand(stamp_ns, values[0]).to_msg()
-        msg.header.frame_id = joint
-        msg.name = [joint]
-        return msg
-    return CdrTemplate(build, 1)
-
-
-def _truth_cdr() -> CdrTemplate:
-    def build(stamp_ns: int, values) -> Any:
-        msg = SimTruth(stamp_ns, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False).to_msg()
-        msg.position = [float(v) for v in values]
-        return msg
-    return CdrTemplate(build, 7)
-
-
-def raw_publish(publisher: Any) -> Publish:
-    """publisher.publish for the cycle's CDR bytes without rclpy's per-call type dispatch and
-    handle guard (about half of a publish that no reader matches): the loop publishes bytes
-    only, and it is stopped before any publisher is destroyed (_teardown, then destroy_node)."""
-    return publisher.handle.publish_raw
-
-
-def _truth_values(t: SimTruth) -> tuple[float, ...]:
-    return (t.q2, t.q2_dot, t.com_height, t.com_velocity, t.hip_height, t.ground_force,
-            1.0 if t.in_contact else 0.0)
-
-
-def _values_of_sim_truth(drive: Any) -> tuple[int, tuple[float, ...]] | None:
-    """drive.sim_truth() as SimDrive.sim_truth_values() gives it: (stamp_ns, the values)."""
-    t = drive.sim_truth()
-    return None if t is None else (t.stamp_ns, _truth_values(t))
-
-
-# ------------------------------------------------------------------------------ commands
-class AxesSelector(CommandSelector):
-    """CommandSelector for a command of several axes at once (the slot holds a tuple of
-    currents, in the channel's axis order): one stamp, judged once; non-finite on any axis ->
-    NON_FINITE (bad_axis says which); each axis clamped to its own limit (counted once per
-    command). iq_in_force is a list, one current per axis."""
-
-    def __init__(self, slot: CommandSlot, limits: Sequence[float], max_age_cycles: int,
-                 stats: CommandStats) -> None:
-        super().__init__(slot, max(limits), max_age_cycles, stats)
-        self.limits = tuple(float(v) for v in limits)
-        self.iq_in_force: list[float] = [0.0] * len(self.limits)  # type: ignore[assignment]
-        self.bad_axis = -1
-
-    def zero(self) -> None:
-        self.iq_in_force = [0.0] * len(self.limits)  # type: ignore[assignment]
-
-    def take(self) -> Outcome:
-        latest = self.slot.latest()
-        if latest is None or latest[0] == self._last_seq:
-            return _NONE
-        seq, stamp_ns, values = latest
-        stats = self.stats
-        if seq - self._last_seq > 1:
-            stats.superseded += seq - self._last_seq - 1
-        self._last_seq = seq
-        out = []  # finite and clamped, in one pass
-        clamped = False
-        for v, limit in zip(values, self.limits, strict=True):
-            if not _isfinite(v):
-                stats.non_finite += 1
-                self.bad_axis = len(out)
-                return _NON_FINITE
-            if v > limit or v < -limit:
-                v = limit if v > 0.0 else -limit
-                clamped = True
-            out.append(v)
-        age = self.age_of(stamp_ns)
-        self.last_age = age
-        if age == 0:
-            stats.late_dropped += 1
-            return _LATE_DROPPED
-        if clamped:
-            stats.clamped += 1
-        self.last_clamped = clamped
-        self.iq_in_force = out  # type: ignore[assignment]
-        if age == 1:
-            stats.on_time += 1
-            return _ON_TIME
-        stats.late_applied += 1
-        return _LATE_APPLIED
-
-
-class _Channel:
-    """One command source and the axes it drives (indices into the axes)."""
-
-    __slots__ = ("axes", "label", "selector", "vector", "watchdog")
-
-    def __init__(self, selector: CommandSelector, watchdog: Watchdog, axes: tuple[int, ...],
-                 label: str) -> None:
-        self.selector = selector
-        self.watchdog = watchdog
-        self.axes = axes
-        self.vector = isinstance(selector, AxesSelector)
-        self.label = label  # '' for the only channel (the messages stay as they were)
+__all__ = ["CLAMP_WARN_PERIOD_NS", "AxesSelector", "Channels", "CycleHook", "DriverCycle", "Log",
+           "Publish", "build_channels", "parse_axes_command", "raw_publish"]
 
 
 class _AxisWatch:
@@ -188,8 +76,6 @@ class _AxisWatch:
 
 
 # ------------------------------------------------------------------------------ the cycle
-Publish = Callable[[Any], None]
-Log = Callable[[str, str], None]  # (level 'info'|'warn'|'error', text)
 
 
 class DriverCycle:
@@ -285,35 +171,14 @@ class DriverCycle:
 
     # -- channels -----------------------------------------------------------------------------
     def _build_channels(self) -> None:
-        """The command sources of the present hook setting (see the module's docstring)."""
-        cfg, n = self.config, self._n
-        limits = cfg.iq_limits
-        age, stats = cfg.max_age_cycles, self.command_stats
-        if self.cycle_hook is not None:
-            hook = _Channel(CommandSelector(self.hook_slot, limits[0], age, stats),
-                            self.watchdog, (0,), "")
-            if n == 1:
-                self._channels: tuple[_Channel, ...] = (hook,)
-            else:
-                hook.label = f" (the in-process controller, axis '{self.axes[0]}')"
-                rest = tuple(range(1, n))
-                topic = _Channel(AxesSelector(self.slot, limits[1:], age, stats),
-                                 self.topic_watchdog, rest,
-                                 f" (topic, axes {', '.join(self.axes[1:])})")
-                self._channels = (hook, topic)
-        elif n == 1:
-            self._channels = (_Channel(CommandSelector(self.slot, limits[0], age, stats),
-                                       self.watchdog, (0,), ""),)
-        else:
-            self._channels = (_Channel(AxesSelector(self.slot, limits, age, stats),
-                                       self.watchdog, tuple(range(n)), ""),)
-        self.selector = self._channels[0].selector
-        # Topic commands name exactly these joints (or none, positionally).
-        topic = next((c for c in self._channels if c.selector.slot is self.slot), None)
-        self._topic_axes = topic.axes if topic is not None else ()
-        self._topic_joints = tuple(self.joints[i] for i in self._topic_axes)
-        self._topic_index = {j: k for k, j in enumerate(self._topic_joints)}
-        self._own_command = (self.joints[0],) if self.cycle_hook is not None else None
+        """The command sources of the present hook setting (commands.build_channels)."""
+        ch = self._command_sources = build_channels(
+            self.config, self.axes, self.joints, self.cycle_hook is not None, self.slot,
+            self.hook_slot, self.watchdog, self.topic_watchdog, self.command_stats)
+        self._channels = ch.channels
+        self.selector = ch.channels[0].selector
+        self._topic_joints = ch.topic_joints
+        self._own_command = ch.own_command
 
     def is_own_command(self, data: bytes) -> bool:
         """Whether CDR bytes read on the command topic are a command this cycle published for
@@ -378,34 +243,11 @@ class DriverCycle:
         once (any order), or no names and one effort per such axis (axis order). '' when
         taken, the reason when refused, None when it is the in-process controller's own
         command (published by this cycle, heard back beside other axes: ignored)."""
-        joints = tuple(joints)
-        if joints == self._own_command:
-            return None
+        hook_joint = self.joints[0] if self.cycle_hook is not None else None
+        values = parse_axes_command(self._command_sources, joints, efforts, hook_joint)
+        if values is None or isinstance(values, str):
+            return values
         topic = self._topic_joints
-        if not topic:
-            return "commands come from the in-process controller (cycle hook)"
-        if joints == topic or (not joints and len(efforts) == len(topic)):
-            if len(efforts) != len(topic):
-                return (f"{len(efforts)} effort(s) for {len(topic)} joint(s) "
-                        f"{list(topic)}")
-            values = tuple(efforts)
-        else:
-            values_by: dict[int, float] = {}
-            if len(joints) != len(efforts):
-                return f"{len(joints)} names but {len(efforts)} efforts"
-            for joint, effort in zip(joints, efforts, strict=True):
-                k = self._topic_index.get(joint)
-                if k is None:
-                    owner = ("the in-process controller's" if self.cycle_hook is not None
-                             and joint == self.joints[0] else "not a joint of this driver's")
-                    return (f"joint {joint!r} is {owner} (commanded joints: {list(topic)})")
-                if k in values_by:
-                    return f"joint {joint!r} named twice"
-                values_by[k] = effort
-            if len(values_by) != len(topic):
-                missing = [j for k, j in enumerate(topic) if k not in values_by]
-                return f"joints {missing} missing (a command names every one of {list(topic)})"
-            values = tuple(values_by[k] for k in range(len(topic)))
         if len(topic) == 1 and not self._channels[-1].vector:
             self.slot.put(answers_stamp_ns, float(values[0]))
         else:
@@ -520,7 +362,7 @@ class DriverCycle:
         self._log("info", "not commanding (inactive): zero current from this cycle, drive "
                           "request 'disable'")
 
-    def _command_one(self, ch: _Channel, deadline_ns: int) -> float:
+    def _command_one(self, ch: Channel, deadline_ns: int) -> float:
         """The one axis's current this period (0 in a safe stop)."""
         sel = ch.selector
         outcome = sel.take()
@@ -549,7 +391,7 @@ class DriverCycle:
             return 0.0
         return sel.iq_in_force
 
-    def _watchdog_stop(self, ch: _Channel, deadline_ns: int) -> None:
+    def _watchdog_stop(self, ch: Channel, deadline_ns: int) -> None:
         wd = ch.watchdog
         silence_ms = (deadline_ns - wd.last_fresh_ns) / 1e6
         self._safe_stop(
@@ -599,7 +441,7 @@ class DriverCycle:
                 targets[ch.axes[0]] = sel.iq_in_force
         return targets
 
-    def _bad_axis_text(self, ch: _Channel) -> str:
+    def _bad_axis_text(self, ch: Channel) -> str:
         if self._n == 1:
             return ""
         k = ch.selector.bad_axis if ch.vector else 0

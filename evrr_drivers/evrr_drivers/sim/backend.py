@@ -15,7 +15,7 @@ from evrr_msgs_py.sim import SimTruth
 
 from ..cia402 import decode_statusword
 from ..drive import DriveFeedback, DriveSequencing, SequencedDrive
-from ..units import DriveConfigError, DriveError, PositionUnwrapper
+from ..units import INT16_MAX, INT16_MIN, DriveConfigError, DriveError, PositionUnwrapper
 from .simulated_elmo import SimElmoConfig, SimulatedElmoDrive
 
 MODEL_KEYS = ("platform", "leg", "transmission", "motor", "plant_params")
@@ -75,6 +75,9 @@ class SimDrive(SequencedDrive):
         self.units = self._config.units
         self._rad_per_count = self.units.counts_to_rad(1)
         self._amp_per_permille = self.units.permille_to_amps(1)
+        self._permille_per_amp = self.units._permille_per_amp  # type: ignore[attr-defined]
+        # decode_statusword per distinct statusword, once (a drive shows a handful)
+        self._states: dict[int, Any] = {}
         self.device: SimulatedElmoDrive | None = None
         self._seq = DriveSequencing()
         self._unwrap = PositionUnwrapper()
@@ -112,10 +115,13 @@ class SimDrive(SequencedDrive):
             raise DriveError("sim drive not open (call open() first)" if not self._closed
                              else "sim drive closed")
         seq = self._seq
-        u = self.units
-        sw, pos, vel, cur, err = dev.step(seq.next_controlword(),
-                                          u.amps_to_permille(seq.gate_target(iq_target)))
-        state = decode_statusword(sw)
+        # ElmoUnits.amps_to_permille inlined (gate_target has made it finite), the same integer
+        p = round(seq.gate_target(iq_target) * self._permille_per_amp)
+        sw, pos, vel, cur, err = dev.step(seq.next_controlword(), INT16_MIN if p < INT16_MIN
+                                          else INT16_MAX if p > INT16_MAX else p)
+        state = self._states.get(sw)
+        if state is None:
+            state = self._states[sw] = decode_statusword(sw)
         seq.observe(sw, state)
         # Positional, and ElmoUnits' factors inlined (int(x) * factor is what counts_to_rad,
         # counts_s_to_rad_s and permille_to_amps compute): this runs every period.

@@ -25,7 +25,14 @@ from ..cia402 import (
     Cia402StateMachine,
     ModesOfOperation,
 )
-from ..units import INT16_MAX, INT16_MIN, DriveConfigError, ElmoUnits, counts_delta
+from ..units import (
+    INT16_MAX,
+    INT16_MIN,
+    INT32_MIN,
+    UINT32_MAX,
+    DriveConfigError,
+    ElmoUnits,
+)
 
 # CiA 402 / CiA 301 error codes (0x603F, 0x1003)
 ERROR_OVERCURRENT = 0x2310  # continuous over-current (device output side)
@@ -176,8 +183,12 @@ class SimulatedElmoDrive:
         self._encoder_from_plant = cfg.velocity_source == "plant"
         self._sample_at_sync = cfg.sample_at_sync
         self._encoder_offset = cfg.encoder_offset
-        # ElmoUnits' own factor (int(p) * it is permille_to_amps), taken once for step().
+        # ElmoUnits' own factors, taken once for step(): int(p) * a is permille_to_amps,
+        # round(x * f) rad_to_counts / amps_to_permille / rad_s_to_counts_s before their
+        # wrap or clamp (step() inlines them: a call each is a tenth of the period's work).
         self._amp_per_permille = self.units.permille_to_amps(1)
+        self._permille_per_amp = self.units._permille_per_amp  # type: ignore[attr-defined]
+        self._counts_per_rad = self.units._counts_per_rad  # type: ignore[attr-defined]
         self.mode_of_operation = int(ModesOfOperation.CYCLIC_SYNC_TORQUE)
         self.sm = Cia402StateMachine(cfg.quick_stop_option_code)
         self.bus_voltage = float(cfg.bus_voltage)  # type: ignore[arg-type]
@@ -204,6 +215,7 @@ class SimulatedElmoDrive:
         self.iq_reference = 0.0
         self.motor_torque = 0.0
         self._pending_fault: tuple[int, str] | None = None
+        self._cw_memo: tuple[Any, ...] | None = None  # step()'s skip of a repeated controlword
         self._position = self._read_encoder()
         self._velocity = 0
         self._current_permille = 0
@@ -284,7 +296,13 @@ class SimulatedElmoDrive:
         bus_ok = self.bus_voltage >= self._undervoltage
         if sm.state is _FAULT_REACTION:
             sm.fault_reaction_done()  # the reaction (power stage off) took one period
-        sm.apply_controlword(controlword, reset_allowed=bus_ok)
+        # The same controlword in the same state (and bus) as last period, when that made no
+        # transition, makes none again (a repeat has no rising fault-reset edge): skipped.
+        memo = (sm, controlword, sm.state, bus_ok)
+        if memo != self._cw_memo:
+            before = sm.state
+            sm.apply_controlword(controlword, reset_allowed=bus_ok)
+            self._cw_memo = memo if sm.state is before else None
         omega = state_at_sync.omega_m
         state = sm.state
         if self._pending_fault is not None:
@@ -318,7 +336,11 @@ class SimulatedElmoDrive:
                 i_ref = peak if i_cmd > peak else -peak if i_cmd < -peak else i_cmd
                 limited = i_ref != i_cmd
                 i = i_ref + (i - i_ref) * self._lag
-                limit = self.achievable_current(omega)
+                limit = self._max_current(omega)  # achievable_current, inlined
+                if self.bus_voltage < self._nominal_bus:
+                    v_limit = (self.bus_voltage - self._ke * abs(omega)) / self._r
+                    if v_limit < limit:
+                        limit = v_limit if v_limit > 0.0 else 0.0
                 if i > limit:
                     i, limited = limit, True
                 elif i < -limit:
@@ -349,15 +371,20 @@ class SimulatedElmoDrive:
             sm.target_reached = abs(i - self.iq_reference) <= 0.01 * self._peak
         else:
             sm.target_reached = st is _QUICK_STOP_ACTIVE and i == 0.0
-        # Sensors.
-        units = self.units
-        position = units.rad_to_counts(ps.theta_m + self._encoder_offset)  # _read_encoder
+        # Sensors: ElmoUnits.rad_to_counts (INTEGER32 wrap), counts_delta and
+        # amps_to_permille (INTEGER16 clamp) inlined, the same integers (round() refuses a
+        # non-finite value as those do).
+        position = ((round((ps.theta_m + self._encoder_offset) * self._counts_per_rad)
+                     - INT32_MIN) & UINT32_MAX) + INT32_MIN  # _read_encoder
         if self._encoder_from_plant:
-            self._velocity = units.rad_s_to_counts_s(ps.omega_m)
+            self._velocity = self.units.rad_s_to_counts_s(ps.omega_m)
         else:
-            self._velocity = round(counts_delta(position, self._position) / self._dt)
+            self._velocity = round(
+                (((position - self._position - INT32_MIN) & UINT32_MAX) + INT32_MIN) / self._dt)
         self._position = position
-        self._current_permille = units.amps_to_permille(i)
+        p = round(i * self._permille_per_amp)
+        self._current_permille = INT16_MIN if p < INT16_MIN else INT16_MAX if p > INT16_MAX \
+            else p
         if self._sample_at_sync:
             self.sampled_state, self.sampled_time = state_at_sync, time_at_sync
             self._feedback = at_sync
