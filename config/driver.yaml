@@ -1,6 +1,7 @@
 # driver_node: the drive backend and the 1 kHz loop. Use together with platform_1dof.yaml (the
 # shared model.* parameters under '/**'). Table and meaning: evrr_drivers/driver/config.py
-# (DRIVER_PARAM_SPECS, SIM_PARAM_SPECS) and evrr_drivers/canopen_backend/config.py; every key
+# (DRIVER_PARAM_SPECS, SIM_PARAM_SPECS), evrr_drivers/canopen_backend/config.py and
+# evrr_drivers/ethercat_backend/config.py; every key
 # here is declared by the node and every declared parameter is here (checked by
 # tests/test_driver_node.py). SI units unless the name says otherwise.
 driver_node:
@@ -9,7 +10,7 @@ driver_node:
     # configure on /driver_node/change_state; inactive: configured, loop running, commands refused;
     # active: commands taken (the drive still powers only on an explicit enable).
     autostart: active               # unconfigured | inactive | active
-    backend: sim                    # sim | canopen
+    backend: sim                    # sim | mujoco | canopen | ethercat
     # Axes: the backend's drives on one bus (one SYNC per period), in bus and message order.
     # Each is the joint '<axis>_motor' on /evrr/motor_state and /evrr/current_command and the
     # status 'evrr/<axis>_drive' on /evrr/drive_status; a fault of any axis safe-stops all. The
@@ -72,3 +73,22 @@ driver_node:
     canopen.heartbeat_ms: 0         # 0x1017 producer heartbeat; 0 = off
     canopen.mode_timeout_s: 0.5     # s for 0x6061 to show cyclic synchronous torque
     canopen.emulate: false          # true: emulated Elmo slave on an in-process virtual bus
+
+    # ethercat backend: Elmo drives over EtherCAT through SOEM (pysoem), one slave per axis in
+    # line order (or ethercat.emulate: emulated slaves on a private veth link); needs root
+    ethercat.interface: eth0        # network interface of the segment (a port without an IP address)
+    ethercat.netns: ""              # network namespace holding the interface; "" = the process's own
+    ethercat.allow_ip: false        # true: use an interface that has an IP address (refused by default)
+    ethercat.vendor_id: 154         # 0x9A (Elmo): the vendor id every slave must report
+    ethercat.product_code: 198948   # 0x30924: the product code every slave must report; 0 = any
+    ethercat.revision: 0            # the revision every slave must report; 0 = any
+    ethercat.rated_current_a: 0.0   # A written to 0x6075 and read back; 0 = read the drive's
+    ethercat.max_bad_frames: 3      # consecutive cycles without a good frame -> DISCONNECTED (safe stop)
+    ethercat.state_check_cycles: 10 # every slave's AL state read each N cycles (leaving OP is a fault)
+    ethercat.state_timeout_s: 2.0   # s each slave has for PREOP, SAFEOP, OP
+    ethercat.receive_timeout_us: 800  # us the process-data frame has to come back
+    ethercat.measure_exchanges: 200 # exchanges timed at configure; their p99 must fit in the period
+    ethercat.mode_timeout_s: 0.5    # s for 0x6061 to show cyclic synchronous torque
+    ethercat.dc_sync0: false        # distributed-clock SYNC0: false only for now (free run)
+    ethercat.emulate: false         # true: emulated Elmo slaves on a private veth link in a netns
+    ethercat.emulator_rt_priority: 49  # SCHED_FIFO priority of the emulator's process (below the loop's 50)

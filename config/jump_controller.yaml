@@ -66,3 +66,9 @@ jump_controller:
     # "Real-time set-up"). Composed, the driver's executor_sched_priority applies. 0 = leave
     # the threads alone.
     executor_sched_priority: 40      # [0, 98]
+    # The driver axis this controller jumps: only that axis's /evrr/drive_status counts.
+    # Composed (jump_pipeline) it must be the driver's first axis.
+    axis: knee
+    # Not here: 'executor' (single | multi | events, default events). It is declared only when
+    # the controller runs as its own process, so jump_pipeline (which reads this file too)
+    # would refuse it; set it there with -p jump_controller:executor:=single.

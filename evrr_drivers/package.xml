@@ -18,6 +18,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-canopen</exec_depend>
+  <!-- pysoem (SOEM) has no Debian package: rosdep's pip key -->
+  <exec_depend>python3-pysoem-pip</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -18,6 +18,7 @@ import can
 import evrr_drivers.drive as drive_module
 import pytest
 from evrr_drivers.backends import BACKENDS, BUILDERS, build_emulated_canopen, make_drive
+from evrr_drivers.bringup import BACKEND_CHOICES
 from evrr_drivers.canopen_backend import CanopenDrive, EmulatedElmoSlave
 from evrr_drivers.canopen_backend.config import LOCKSTEP_REPLY_KEY
 from evrr_drivers.emulated_elmo import EmulatedElmo
@@ -59,14 +60,16 @@ def run_python(code: str, env: dict[str, str] | None = None) -> subprocess.Compl
 
 # --------------------------------------------------------------------------- the registry
 def test_the_registry_is_the_backend_choices_and_drive_reexports_the_factory() -> None:
-    assert BACKENDS == tuple(BUILDERS) == ("sim", "mujoco", "canopen")
+    assert BACKENDS == tuple(BUILDERS) == ("sim", "mujoco", "canopen", "ethercat")
     assert drive_module.make_drive is make_drive
     assert drive_module.BACKENDS is BACKENDS
+    # the launchers' --backend choices (bringup stays import-light, so it keeps its own copy)
+    assert BACKEND_CHOICES == BACKENDS
 
 
-@pytest.mark.parametrize("name", ["ethercat", "", "SIM", None, ["sim"]])
+@pytest.mark.parametrize("name", ["profinet", "", "SIM", None, ["sim"]])
 def test_an_unknown_backend_names_the_parameter_and_the_allowed(name: object) -> None:
-    with pytest.raises(DriveConfigError, match=r"backend.*allowed one of sim, mujoco, canopen") as err:
+    with pytest.raises(DriveConfigError, match=r"backend.*allowed one of sim, mujoco, canopen, ethercat") as err:
         make_drive(name, {})
     assert err.value.field == "backend" and err.value.value == name
 

@@ -19,6 +19,8 @@ from tests.benchmarks import (
     bench_axes,
     bench_design,
     bench_driver_loop,
+    bench_ethercat,
+    bench_monitor,
     bench_mujoco,
     bench_pipeline,
     bench_transport,
@@ -166,6 +168,32 @@ def test_bench_axes_quick_run_writes_the_documented_json(cycle: str, tmp_path: P
     assert isinstance(run_all.summary_axes(doc), str)
 
 
+def test_bench_monitor_quick_run_accounts_for_every_motor_state(tmp_path: Path,
+                                                              ros_domain: int):
+    """A 4 s lockstep source replayed at 1x into the real monitor: the JSON's structure and its
+    accounting (what was replayed is what the bag holds plus what is counted lost; every
+    recorded motor state has its knee state), never its timing."""
+    out = tmp_path / "bench_monitor.json"
+    done = _run(["tests.benchmarks.bench_monitor", "--rates", "1", "--quick",
+                 "--domain-id", str(ros_domain), "--out", str(out)], ros_domain, timeout=300)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    assert doc["benchmark"] == "bench_monitor" and [r["rate"] for r in doc["rates"]] == [1.0]
+    [r] = doc["rates"]
+    # 4 s of the source at 1 kHz: its motor states, all of them replayed
+    assert doc["source"]["topics"]["/evrr/motor_state"] == 4000
+    ms = r["motor_states"]
+    assert ms["replayed"] == 4000 and ms["recorded_in_bag"] + ms["lost"] == ms["replayed"]
+    assert 0 < ms["received_by_probe"] <= ms["replayed"]
+    assert ms["knee_states_in_bag"] == ms["recorded_in_bag"]
+    cpu = r["cpu_percent_of_one_core"]
+    assert _finite(cpu["monitor"]) and _finite(cpu["baseline_bare_subscriber"])
+    lag = r["lag_behind_motor_state_us"]["knee_state"]
+    assert lag["n"] > 0 and lag["p50"] <= lag["p99"] <= lag["max"]
+    assert set(doc["met"]) == set(doc["targets"]) and doc["met"]["motor_states_lost_at_5x"] is None
+    assert "monitor" in run_all.summary_monitor(doc)
+
+
 def test_run_all_quick_collects_a_benchmark_json(tmp_path: Path, ros_domain: int):
     base = min(ros_domain, run_all.DOMAIN_ID_MAX - 3)
     done = _run(["tests.benchmarks.run_all", "--quick", "--only", "bench_design", "--out-dir",
@@ -256,6 +284,13 @@ BAD_INPUT = [
     (bench_axes, ["--axes", "4,4"]), (bench_axes, ["--seconds", "0"]),
     (bench_axes, ["--chunk-s", "0"]), (bench_axes, ["--rate", "0"]),
     (bench_axes, ["--rate", "-1000"]), (bench_axes, ["--seconds", "inf"]),
+    (bench_monitor, ["--rates", "0"]), (bench_monitor, ["--rates", "1,-5"]),
+    (bench_monitor, ["--rates", "1,1"]), (bench_monitor, ["--rates", "nan"]),
+    (bench_monitor, ["--source-seconds", "3.9"]), (bench_monitor, ["--domain-id", "233"]),
+    (bench_ethercat, ["--backends", "sim,profinet"]), (bench_ethercat, ["--backends", "sim,sim"]),
+    (bench_ethercat, ["--axes", "15"]), (bench_ethercat, ["--axes", "0"]),
+    (bench_ethercat, ["--seconds", "0"]), (bench_ethercat, ["--rate", "50"]),
+    (bench_ethercat, ["--sched-priority", "100"]),
 ]
 
 
@@ -340,3 +375,30 @@ def test_percentiles_of_nothing_are_null_not_nan():
     assert p["n"] == 0 and p["median"] is None
     q = bench_pipeline.percentiles_us([1000, 2000, 3000])
     assert q["median"] == pytest.approx(2.0) and q["max"] == pytest.approx(3.0)
+
+
+def test_bench_ethercat_quick_run_writes_the_documented_json(tmp_path: Path, ros_domain: int):
+    """sim and ethercat (emulated slaves, real frames: root), one axis, 0.2 s: the JSON's
+    structure and counts, never its timing."""
+    import os
+
+    out = tmp_path / "bench_ethercat.json"
+    done = _run(["tests.benchmarks.bench_ethercat", "--backends", "sim,ethercat", "--axes", "1",
+                 "--seconds", "0.2", "--warmup-cycles", "50", "--out", str(out)], ros_domain,
+                timeout=120)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    assert doc["benchmark"] == "bench_ethercat" and doc["settings"]["axes"] == [1]
+    by = {r["backend"]: r for r in doc["results"]}
+    assert set(by) == {"sim", "ethercat"}
+    ran = [by["sim"]] + ([by["ethercat"]] if os.geteuid() == 0 else [])
+    for r in ran:
+        assert r["ok"] and r["cycles"] == 200 and r["exchange_us"]["n"] == 200, r
+        ex = r["exchange_us"]
+        assert 0 < ex["p50"] <= ex["p99"] <= ex["p999"] <= ex["max"], ex
+        assert _finite(r["lateness_us"]["p99"]), r
+    if os.geteuid() == 0:
+        assert by["ethercat"]["bus"]["cycles"] == 250, by["ethercat"]["bus"]  # warm-up too
+    else:
+        assert not by["ethercat"]["ok"] and "root" in by["ethercat"]["error"]
+    assert "sim x1" in run_all.summary_ethercat(doc)

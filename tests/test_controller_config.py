@@ -17,6 +17,7 @@ from evrr_control.controller import (
     load_config,
     validate_config,
 )
+from evrr_control.controller.config import EXECUTOR_PARAM
 from evrr_control.controller.factory import ALL_PARAM_SPECS, build_state_machine
 from evrr_control.platform_params import MODEL_PARAM_SPECS, default_platform
 from evrr_msgs_py.params import ParameterConfigError, check_mapping
@@ -49,7 +50,11 @@ def test_table_and_dataclass_agree():
 
 def test_params_file_validates_against_the_table_and_holds_every_parameter():
     values = file_values()
-    node_specs = [*CONTROLLER_PARAM_SPECS, *PROCESS_PARAM_SPECS]
+    # 'executor' is declared only by the controller's own process: jump_pipeline reads this
+    # file too and would refuse it as unknown (its process runs the driver's executor).
+    assert EXECUTOR_PARAM not in values
+    node_specs = [s for s in (*CONTROLLER_PARAM_SPECS, *PROCESS_PARAM_SPECS)
+                  if s.name != EXECUTOR_PARAM]
     check_mapping(node_specs, values, str(CONTROLLER_FILE))
     assert set(values) == {s.name for s in node_specs}
     # The file documents the defaults: a reader of either sees the same numbers.

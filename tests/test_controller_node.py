@@ -19,6 +19,7 @@ import yaml
 from evrr_control.platform_params import default_platform
 from evrr_msgs_py.drive import DriveRequestKind, DriveState, DriveStatus, MotorState
 from evrr_msgs_py.jump import JumpCommand, JumpCommandKind, JumpPhase
+from std_srvs.srv import Trigger
 
 from evrr_msgs_py import topics
 from tests.support.ros_processes import VENV_BIN, TopicProbe, thread_policies, wait_until
@@ -69,9 +70,18 @@ class Script:
         return next(r.value.iq_command for r in reversed(self.commands.received)
                     if r.value.answers_stamp_ns == stamp)
 
-    def status(self, state: DriveState) -> None:
+    def status(self, state: DriveState, axis: str = "knee", fault: str = "") -> None:
         self.status_pub.publish(DriveStatus(state, 0x0027 if state is DriveState.OPERATION_ENABLED
-                                            else 0x0040, backend="test").to_msg())
+                                            else 0x0040, fault=fault, backend="test",
+                                            axis=axis).to_msg())
+
+    def call(self, kind: str):
+        """The jump command as a service (~/<kind>, std_srvs/Trigger): its answer."""
+        client = self.clients[kind]
+        assert client.wait_for_service(timeout_sec=30.0), f"/jump_controller/{kind} missing"
+        future = client.call_async(Trigger.Request())
+        assert wait_until(future.done, 30.0), f"/jump_controller/{kind}: no answer"
+        return future.result()
 
     def command(self, text: str) -> None:
         from std_msgs.msg import String
@@ -93,14 +103,22 @@ class Script:
 @pytest.fixture(params=["events", "single"])
 def controller(request, tmp_path, node_process, ros_session):
     extra = tmp_path / "test_params.yaml"
-    extra.write_text(yaml.safe_dump({"jump_controller": {"ros__parameters": TEST_PARAMS}}))
+    # The executor from the params file (the node's declared parameter; no own option).
+    extra.write_text(yaml.safe_dump({"jump_controller": {
+        "ros__parameters": TEST_PARAMS | {"executor": request.param}}}))
     node = ros_session.create_node("controller_script")
-    proc = node_process([VENV_BIN / "jump_controller", "--executor", request.param, "--ros-args",
+    # Service clients before the server's process (rmw_fastrtps drops an answer to a client
+    # whose reply reader the server has not matched yet).
+    clients = {k: node.create_client(Trigger, f"/jump_controller/{k}")
+               for k in ("position", "start", "abort", "reset")}
+    proc = node_process([VENV_BIN / "jump_controller", "--ros-args",
                          "--params-file", CONFIG / "platform_1dof.yaml",
                          "--params-file", CONFIG / "jump_controller.yaml",
                          "--params-file", extra], name="jump_controller")
     script = Script(node, proc)
+    script.clients = clients
     assert wait_until(script.connected, timeout=30.0), proc.output()
+    script.wait_log(f"executor: {request.param}")
     cfg = yaml.safe_load((CONFIG / "jump_controller.yaml").read_text())
     script.cfg = cfg["jump_controller"]["ros__parameters"] | TEST_PARAMS
     yield script
@@ -122,6 +140,9 @@ def test_a_scripted_jump_over_the_topics(controller):
     # A start before positioning and an unknown command: rejected, logged, nothing moves.
     s.command("start")
     s.wait_log("rejected jump command 'start': not positioned")
+    answer = s.call("start")  # the same refusal as a service: the reason in the answer
+    assert not answer.success, answer
+    assert answer.message == "not positioned: 'start' is accepted only in ready (phase is idle)"
     s.command("jump!")
     s.wait_log("rejected jump command: unknown jump command 'jump!'")
     assert [s.state(q0) for _ in range(5)] == [0.0] * 5
@@ -158,6 +179,9 @@ def test_a_scripted_jump_over_the_topics(controller):
     # A second start during the jump: rejected, the jump goes on.
     s.command("start")
     s.wait_log("rejected jump command 'start': a jump is already in progress")
+    answer = s.call("start")  # no state sent since: still in flight
+    assert not answer.success and answer.message == "a jump is already in progress (phase " \
+        "flight)", answer
 
     s.state(cfg["q2_flight"])
     s.wait_phase(JumpPhase.LANDING)
@@ -205,6 +229,36 @@ def test_abort_and_reset_over_the_topics(controller):
                      DriveRequestKind.DISABLE]
 
 
+def test_only_its_own_axis_drive_status_counts(controller):
+    """A driver of N axes publishes one drive status per axis (field `axis`): a fault on
+    another axis is not taken as the knee's (the driver then safe-stops every axis anyway,
+    which the knee's own status reports); the knee's own fault faults the jump."""
+    s = controller
+    q0 = s.cfg["q2_0"]
+    s.wait_phase(JumpPhase.IDLE)
+    s.status(DriveState.OPERATION_ENABLED)
+    assert s.state(q0) == 0.0  # a state first: 'position' needs a known joint angle
+    s.command("position")
+    s.wait_phase(JumpPhase.POSITIONING)
+    for _ in range(200):  # until the controller has taken the enabled status
+        if s.state(q0) > 0.0:
+            break
+        time.sleep(0.005)
+    else:
+        raise AssertionError("the controller never saw the enabled drive")
+
+    s.status(DriveState.FAULT, axis="hip", fault="hip overcurrent")
+    s.wait_log("drive status of axis 'hip' ignored (this controller's axis: 'knee')")
+    # Every state after it (same reliable stream, in order): still positioning, current on.
+    assert all(s.state(q0) > 0.0 for _ in range(20)), s.proc.output()
+    assert JumpPhase.FAULT not in s.phase_list()
+
+    s.status(DriveState.FAULT, fault="knee overcurrent")
+    s.state(q0)
+    fault = s.wait_phase(JumpPhase.FAULT)
+    assert fault.reason.startswith("drive fault: FAULT") and "knee overcurrent" in fault.reason
+
+
 def test_a_separate_controller_runs_its_threads_fifo_40(controller):
     """executor_sched_priority as shipped: every thread of the jump_controller process (the
     executor, Fast DDS's) at SCHED_FIFO 40, below the driver loop's 50."""
@@ -216,3 +270,20 @@ def test_a_separate_controller_runs_its_threads_fifo_40(controller):
     policies = thread_policies(s.proc.proc.pid)
     assert policies and all(v == (os.SCHED_FIFO, 40) for v in policies.values()), policies
     assert any(name.startswith("dds.") for _, name in policies), policies
+
+
+def test_composed_the_controllers_axis_must_be_the_drivers_first(node_process):
+    """jump_pipeline steps the controller with the driver's first axis's state: another
+    `axis` is refused at the driver's configure, exit 2, naming the parameter; nothing was
+    enabled."""
+    proc = node_process([VENV_BIN / "jump_pipeline", "--ros-args",
+                         "--params-file", CONFIG / "platform_1dof.yaml",
+                         "--params-file", CONFIG / "driver.yaml",
+                         "--params-file", CONFIG / "jump_controller.yaml",
+                         "-p", "jump_controller:axis:=hip"], name="jump_pipeline")
+    code = proc.wait(60)
+    out = proc.output()
+    assert code == 2, out
+    assert ("node '/jump_controller': parameter 'axis' is 'hip', but composed the controller "
+            "jumps the driver's first axis, 'knee' (its axes: knee)") in out, out
+    assert "Traceback" not in out and "OPERATION_ENABLED" not in out, out

@@ -738,5 +738,5 @@ def test_a_backend_with_a_one_drive_builder_runs_one_axis(monkeypatch) -> None:
     assert isinstance(one, SingleAxis) and one.names == ("knee",)
     with pytest.raises(DriveConfigError, match=r"axes.*one axis: backend 'plain'"):
         make_axes("plain", {"axes": [{"name": "knee"}, {"name": "hip"}]})
-    with pytest.raises(DriveConfigError, match=r"backend.*one of sim, mujoco, canopen"):
+    with pytest.raises(DriveConfigError, match=r"backend.*one of sim, mujoco, canopen, ethercat"):
         make_axes("nothing", {})

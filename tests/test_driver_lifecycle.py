@@ -130,21 +130,38 @@ def test_every_transition_and_what_each_state_publishes(tmp_path, ros_domain, ro
     assert out.count("loop running") == 2 and "unconfigured: loop stopped, drive closed" in out
 
 
+# A CANopen bus on which no drive answers (the silent node id: the set-up's first SDO times
+# out), and a channel that cannot be opened (no such CAN adapter; here the machine may have
+# no socketcan at all, which fails the same way: at the bus's opening).
+FAILING_BUSES = {
+    "silent node id": (["driver_node:canopen.interface:=virtual",
+                        "driver_node:canopen.channel:=evrr-nobody",
+                        "driver_node:canopen.sdo_timeout_s:=0.05"],
+                       "the canopen drive did not come up: canopen node 1 on virtual:evrr-nobody "
+                       "did not answer the SDO upload of 0x1000:00"),
+    "bad channel": (["driver_node:canopen.interface:=socketcan",
+                     "driver_node:canopen.channel:=evrr_nocan9"],
+                    "canopen.interface/canopen.channel = 'socketcan:evrr_nocan9': allowed a CAN "
+                    "interface that exists and opens on this machine"),
+}
+
+
+@pytest.mark.parametrize("bus", FAILING_BUSES)
 def test_a_configure_that_fails_stays_unconfigured_and_succeeds_after_a_parameter_change(
-        tmp_path, ros_domain, ros_session):
+        bus, tmp_path, ros_domain, ros_session):
     node = ros_session.create_node("lifecycle_test")
     _clients_first(node)
     lc = LifecycleClient(node, DRIVER, timeout_s=60.0)
-    # A CANopen bus on which no drive answers (the silent node id): the set-up times out.
+    params, reason = FAILING_BUSES[bus]
     proc = _driver(tmp_path, ros_domain, "driver_node:autostart:=unconfigured",
-                   "driver_node:backend:=canopen", "driver_node:canopen.interface:=virtual",
-                   "driver_node:canopen.channel:=evrr-nobody",
-                   "driver_node:canopen.sdo_timeout_s:=0.05")
+                   "driver_node:backend:=canopen", *params)
     try:
         assert not lc.change_state("configure")
         assert lc.state() == "unconfigured"
+        # The reason, in the node's error (also on /rosout, where the launchers read it).
         assert proc.wait_for_output("configure failed, unconfigured", 5.0)
-        assert "did not come up" in proc.output()
+        assert reason in proc.output(), proc.output()
+        assert "OPERATION_ENABLED" not in proc.output()
         # Unconfigured: the parameter may change; the next configure uses it.
         assert _set_parameter(node, "canopen.emulate", True).successful
         assert lc.change_state("configure"), proc.output()
@@ -152,6 +169,38 @@ def test_a_configure_that_fails_stays_unconfigured_and_succeeds_after_a_paramete
     finally:
         code = proc.stop()
     assert code == 0, proc.output()
+
+
+def test_cleanup_then_configure_reopens_the_emulated_canopen_bus(tmp_path, ros_domain,
+                                                                 ros_session):
+    """The CANopen backend (emulated drive on its private bus): cleanup closes the bus and the
+    driver's topics go; a second configure opens it again (NMT, SDO set-up, PDOs) and the
+    states stream again; the drive enables after it."""
+    node = ros_session.create_node("lifecycle_test")
+    _clients_first(node)
+    lc = LifecycleClient(node, DRIVER, timeout_s=60.0)
+    states = TopicProbe(node, topics.MOTOR_STATE, decode=False)
+    status = TopicProbe(node, topics.DRIVE_STATUS)
+    proc = _driver(tmp_path, ros_domain, "driver_node:autostart:=unconfigured",
+                   "driver_node:backend:=canopen", "driver_node:canopen.emulate:=true")
+    try:
+        assert lc.change_state("configure"), proc.output()
+        assert states.wait_for(lambda r: len(r) >= 50, 30.0), proc.output()
+        assert lc.change_state("cleanup") and lc.state() == "unconfigured"
+        assert wait_until(lambda: node.count_publishers(topics.MOTOR_STATE.name) == 0, 10.0)
+        n = len(states.received)
+        assert lc.change_state("configure"), proc.output()  # the bus opened again
+        assert lc.change_state("activate") and lc.state() == "active"
+        assert states.wait_for(lambda r: len(r) >= n + 50, 30.0), proc.output()
+        answer = _call(node, SetBool, f"{DRIVER}/enable", SetBool.Request(data=True))
+        assert answer.success, answer.message
+        assert status.wait_for(lambda r: _status(status).state is ENABLED, 10.0), status.values()
+    finally:
+        code = proc.stop()
+    out = proc.output()
+    assert code == 0, out
+    assert out.count("loop running: 1000 Hz, backend canopen") == 2, out
+    assert "unconfigured: loop stopped, drive closed" in out, out
 
 
 def test_deactivate_mid_burst_stops_the_current_within_one_cycle(tmp_path, ros_domain,
@@ -195,10 +244,14 @@ def test_deactivate_mid_burst_stops_the_current_within_one_cycle(tmp_path, ros_d
         after = [s for s in states.values() if s.stamp_ns > burst_at]
         before = [s for s in states.values() if s.stamp_ns <= burst_at]
         assert before[-1].iq_actual > 50.0, before[-1]  # it was mid-burst
-        # The next cycle commands zero (the command stream of the burst ends at burst_at);
-        # the drive's current follows within its loop's lag and the feedback's one period.
+        # Counted in cycles (the states' stamps, one per period, none missing), not in time:
+        # the cycle after the request (burst_at + 1) takes it and commands zero with the
+        # drive disabled; its state still measures the current applied in the cycle before,
+        # and every state from the next one on shows none. No command after burst_at.
+        assert [(s.stamp_ns - burst_at) // PERIOD_NS for s in after[:20]] == list(range(1, 21))
         assert all(c.answers_stamp_ns <= burst_at for c in commands.values())
-        assert all(abs(s.iq_actual) < 1.0 for s in after[3:]), [s.iq_actual for s in after[:6]]
+        assert all(abs(s.iq_actual) < 1e-6 for s in after[1:20]), \
+            [s.iq_actual for s in before[-2:] + after[:6]]
         assert status.wait_for(lambda r: _status(status).state is not ENABLED, 10.0)
         assert lc.state() == "inactive"
     finally:
@@ -212,9 +265,13 @@ def test_jump_commands_as_services_answer_accepted_or_why_not(service, tmp_path,
                                                               ros_session):
     node = ros_session.create_node("lifecycle_test")
     _clients_first(node)
+    commands = TopicProbe(node, topics.CURRENT_COMMAND, decode=False)
     proc = _driver(tmp_path, ros_domain, exe="jump_pipeline",
                    files=("driver.yaml", "jump_controller.yaml"))
     try:
+        # A command applied: the controller has answered a state, so it knows the joint
+        # angle ('position' needs one).
+        assert commands.wait_for(lambda r: len(r) >= 1, 30.0), proc.output()
         answer = _call(node, Trigger, f"/jump_controller/{service}", Trigger.Request(), 30.0)
     finally:
         code = proc.stop()
@@ -223,7 +280,10 @@ def test_jump_commands_as_services_answer_accepted_or_why_not(service, tmp_path,
     # 'abort' is a safe stop from any phase, 'reset' only after done or fault.
     expected = {"position": True, "start": False, "abort": True, "reset": False}[service]
     assert answer.success is expected, answer.message
-    assert answer.message, "an answer always says what was done or why not"
+    said = {"position": "positioning to q2_0", "abort": "idle: nothing is energized",
+            "start": "not positioned: 'start' is accepted only in ready (phase is idle)",
+            "reset": "'reset' is accepted only in done or fault (phase is idle)"}[service]
+    assert answer.message == said, answer.message
 
 
 def test_the_launchers_driver_states_are_the_nodes_autostart_choices():
@@ -256,3 +316,100 @@ def test_evrr_launch_leaves_the_driver_inactive_for_a_manager_to_activate(tmp_pa
     finally:
         code = proc.stop()
     assert code == 0, proc.output()
+
+
+def test_the_launchers_goal_states_are_the_nodes_autostart_choices():
+    from evrr_drivers.driver.config import AUTOSTART_CHOICES
+    from evrr_drivers.lifecycle_spawner import STATES, transitions_between
+
+    assert set(STATES) == set(AUTOSTART_CHOICES)
+    assert transitions_between("unconfigured", "active") == ["configure", "activate"]
+    assert transitions_between("unconfigured", "inactive") == ["configure"]
+    assert transitions_between("active", "active") == []
+    assert transitions_between("active", "unconfigured") == ["deactivate", "cleanup"]
+
+
+def _evrr_launch(tmp_path: Path, domain: int, *args: str) -> NodeProcess:
+    return NodeProcess([str(VENV_BIN / "evrr_launch"), "--pipeline", "processes",
+                        "--log-dir", str(tmp_path / "logs"), "--bag-dir", str(tmp_path / "bag"),
+                        *args], domain_id=None, env=ros_env(domain),
+                       log_path=tmp_path / "evrr_launch.log").start()
+
+
+@pytest.mark.parametrize("goal", ["active", "inactive", "unconfigured"])
+def test_evrr_launch_drives_a_separate_driver_through_its_lifecycle_services(
+        goal, tmp_path, ros_domain, ros_session):
+    """--pipeline processes: driver_node starts unconfigured (its own autostart) and the
+    launcher takes it to --driver-state with configure / activate on ~/change_state, as a
+    controller spawner does: the node's transition_event shows exactly those transitions."""
+    node = ros_session.create_node("lifecycle_test")
+    _clients_first(node)
+    lc = LifecycleClient(node, DRIVER, timeout_s=60.0)
+    events: list[str] = []
+    node.create_subscription(TransitionEvent, f"{DRIVER}/transition_event",
+                             lambda e: events.append(e.goal_state.label), 10)
+    proc = _evrr_launch(tmp_path, ros_domain, "--driver-state", goal)
+    expected = {"active": ["configuring", "inactive", "activating", "active"],
+                "inactive": ["configuring", "inactive"], "unconfigured": []}[goal]
+    try:
+        if expected:
+            assert wait_until(lambda: events == expected, 60.0), (events, proc.output())
+        assert lc.state() == goal
+        for transition in ("configure", "activate")[:len(expected) // 2]:
+            assert proc.wait_for_output(f"[lifecycle] {DRIVER}: {transition} done", 10.0)
+        log = tmp_path / "logs" / "driver_node.log"
+        assert wait_until(lambda: "unconfigured: waiting for 'configure'" in log.read_text(),
+                          10.0)
+        if goal == "active":  # the controller's 'position' is taken: the pipeline runs
+            assert wait_until(lambda: _call(node, Trigger, "/jump_controller/position",
+                                            Trigger.Request()).success, 30.0)
+    finally:
+        code = proc.stop()
+    assert code == 0, proc.output()
+    # Nothing but those, and the shutdown of the stop (whose events may end with the process).
+    assert events[:len(expected)] == expected, events
+    assert set(events[len(expected):]) <= {"shuttingdown", "finalized"}, events
+
+
+REFUSED_CONFIGURES = {
+    "silent node id": (["--backend", "canopen", "--set", "driver_node:canopen.interface=virtual",
+                        "--set", "driver_node:canopen.channel=evrr-nobody",
+                        "--set", "driver_node:canopen.sdo_timeout_s=0.05"],
+                       "the canopen drive did not come up: canopen node 1 on "
+                       "virtual:evrr-nobody did not answer"),
+    "an axis twice": (["--set", "driver_node:axes=['knee', 'hip', 'knee']"],
+                      "parameter 'axes' names an axis twice (knee)"),
+}
+
+
+@pytest.mark.parametrize("case", REFUSED_CONFIGURES)
+def test_evrr_launch_reports_a_refused_configure_with_the_reason_exit_2(case, tmp_path,
+                                                                        ros_domain):
+    """The launcher's configure (--pipeline processes) refused: the node's reason (read from
+    its /rosout), exit 2, the others stopped, nothing enabled."""
+    args, reason = REFUSED_CONFIGURES[case]
+    proc = _evrr_launch(tmp_path, ros_domain, *args)
+    code = proc.wait(120)
+    out = proc.output()
+    assert code == 2, out
+    assert ("error: node 'driver_node' refused 'configure' (left unconfigured; nothing was "
+            f"enabled): node 'driver_node': {reason}") in out, out
+    assert "Traceback" not in out, out
+    for log in (tmp_path / "logs").glob("*.log"):
+        assert "OPERATION_ENABLED" not in log.read_text(), log
+
+
+@pytest.mark.parametrize("state", ["active", "inactive", "unconfigured"])
+def test_separate_drivers_start_unconfigured_for_the_launcher_composed_ones_autostart(state):
+    from evrr_drivers.bringup import jump_pipeline
+
+    specs = {s.name: s for s in jump_pipeline(form="processes", driver_state=state)}
+    driver = specs["driver_node"]
+    assert "driver_node:autostart:=unconfigured" in driver.ros_args()
+    assert driver.lifecycle_goal == state and driver.fqn == DRIVER
+    assert specs["monitor"].lifecycle_goal is None
+    assert specs["jump_controller"].lifecycle_goal is None
+    composed = {s.name: s for s in jump_pipeline(form="composed", driver_state=state)}
+    pipeline = composed["jump_pipeline"]
+    assert f"driver_node:autostart:={state}" in pipeline.ros_args()
+    assert pipeline.lifecycle_goal is None

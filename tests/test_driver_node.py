@@ -5,7 +5,8 @@ hook in-process, the params file against the table, and bad configurations (exit
 Topic-level runs use ROS_DOMAIN_ID 30..38 (39 for the configuration-error runs) with
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST. Parameters are changed with an extra params file after
 config/driver.yaml: rclpy lets a node-specific params-file entry beat `-p` when a '/**' file
-comes first (see executor resolution test below), so `-p` cannot override driver.yaml.
+comes first (tests/test_executor_rule.py shows rcl's order), so `-p` cannot override
+driver.yaml.
 """
 
 from __future__ import annotations
@@ -33,7 +34,6 @@ from evrr_drivers.driver.config import (
     NODE_PARAM_SPECS,
     DriverConfig,
     drive_config,
-    executor_choice,
 )
 from evrr_drivers.driver.cycle import DriverCycle
 from evrr_drivers.driver.diagnostics import LOOP_DIAG_NAME, WATCHDOG_DIAG_NAME, diagnostics_array
@@ -1069,51 +1069,6 @@ def test_node_cycle_hook_in_process(monkeypatch):
             node.destroy_node()
         session.close()
         lease.__exit__(None, None, None)
-
-
-# =============================================================================================
-# Executor choice: resolved like rclpy resolves parameters
-# =============================================================================================
-def test_executor_choice_follows_rclpy_precedence(tmp_path, monkeypatch):
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.node import Node
-
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(CONFIG_ERROR_DOMAIN))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    events = tmp_path / "events.yaml"
-    events.write_text(yaml.safe_dump({NODE_NAME: {"ros__parameters": {"executor": "events"}}}))
-    wildcard = tmp_path / "wild.yaml"
-    wildcard.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"executor": "events"}}}))
-    platform, driver = str(CONFIG / "platform_1dof.yaml"), str(CONFIG / "driver.yaml")
-    cases = [
-        [driver],
-        [driver, str(events)],
-        [platform, driver, "-p", "executor:=events"],
-        [driver, platform, "-p", "executor:=events"],
-        [driver, "-p", "executor:=events"],
-        [str(wildcard), driver],
-        [driver, str(wildcard)],
-        [platform, driver, "-p", "driver_node:executor:=events"],
-        [driver, "-p", "driver_node:executor:=events", "-p", "executor:=single"],
-        [platform, str(events), driver, "-p", "other_node:executor:=events"],
-    ]
-    for case in cases:
-        argv = ["driver_node", "--ros-args"]
-        it = iter(case)
-        for a in it:
-            argv += ["-p", next(it)] if a == "-p" else ["--params-file", a]
-        ctx = Context()
-        rclpy.init(args=argv, context=ctx)
-        try:
-            node = Node(NODE_NAME, context=ctx)
-            expected = node._parameter_overrides["executor"].value
-            node.destroy_node()
-        finally:
-            ctx.try_shutdown()
-        assert executor_choice(argv) == expected, case
-    with pytest.raises(ParameterConfigError, match="executor"):
-        executor_choice(["x", "--ros-args", "-p", "executor:=multi"])
 
 
 # =============================================================================================

@@ -32,9 +32,14 @@ from evrr_drivers.units import DriveConfigError
 from evrr_msgs_py.drive import DriveRequestKind, DriveState
 
 ELMO, PRODUCT = 0x9A, 0x00030924
-# The emulator is Python in another process: on a busy host an answer can take a millisecond.
-# These tests check function, not timing, so the frame gets 5 ms.
-RECEIVE_US = 5000
+# These tests check function, not timing: the master here is the test process at normal
+# priority, which a loaded host can hold off for milliseconds. So a frame has 50 ms to come back
+# (a liveness bound: the emulator answers in well under a millisecond), and the emulated
+# slaves' process-data watchdog is off (WATCHDOG_OFF): a test paused between two exchanges
+# must not find its slave dropped out of OP. The watchdog's own fault (SAFEOP+ERROR, 0x001B) is
+# raised on purpose by fail_slaves(). Timing is bench_ethercat's job.
+RECEIVE_US = 50_000
+WATCHDOG_OFF = 0.0
 RT = 10  # the emulator's SCHED_FIFO priority: it answers even on a loaded host
 
 
@@ -56,7 +61,7 @@ def _namespaces() -> list[str]:
 
 @pytest.fixture
 def segment():
-    with EmulatedSegment(1, rt_priority=RT) as seg:
+    with EmulatedSegment(1, rt_priority=RT, watchdog_ms=WATCHDOG_OFF) as seg:
         yield seg
 
 
@@ -167,7 +172,8 @@ def test_process_data_enables_the_drive_and_torque_shows_in_current_actual(segme
 
 
 def test_wrong_product_code_is_a_named_configure_failure():
-    with EmulatedSegment(1, product_code=0x00012345, rt_priority=RT) as seg:
+    with EmulatedSegment(1, product_code=0x00012345, rt_priority=RT,
+                         watchdog_ms=WATCHDOG_OFF) as seg:
         drive = EthercatDrive(on(seg))
         with pytest.raises(DriveConfigError) as err:
             drive.open()
@@ -235,7 +241,7 @@ def test_link_down_mid_burst_is_a_safe_stop_within_3_cycles(segment):
 
 
 def test_three_chained_slaves_share_one_frame():
-    with EmulatedSegment(3, rt_priority=RT) as seg:
+    with EmulatedSegment(3, rt_priority=RT, watchdog_ms=WATCHDOG_OFF) as seg:
         m = EthercatMaster(seg.master_if, [SlaveIdentity(ELMO, PRODUCT)] * 3, netns=seg.netns,
                            receive_timeout_us=RECEIVE_US)
         m.open()

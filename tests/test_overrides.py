@@ -260,8 +260,8 @@ def test_driver_node_bare_p_loses_to_driver_yaml(node_process) -> None:
 
 
 @pytest.mark.parametrize(("item", "words"), [
-    # read before the node exists (the executor): it was a yaml traceback, exit 1
-    ("executor:=[1", ["node 'driver_node': -p executor:=[1: '[1' is not a ROS parameter value"]),
+    # the executor too is read from the declared parameter: rcl refuses the -p itself
+    ("executor:=[1", ["ROS initialisation failed", "-p executor:=[1"]),
     ("driver_node:watchdog_ms:=[1", ["ROS initialisation failed",
                                       "-p driver_node:watchdog_ms:=[1"]),
 ])

@@ -352,8 +352,8 @@ def test_bad_sim_config_names_the_field(key, value, allowed):
 
 
 def test_unknown_backend_lists_the_allowed():
-    with pytest.raises(DriveConfigError, match=r"backend.*sim, mujoco, canopen"):
-        make_drive("ethercat", {})
+    with pytest.raises(DriveConfigError, match=r"backend.*sim, mujoco, canopen, ethercat"):
+        make_drive("profinet", {})
 
 
 def test_feedback_latched_at_the_sync_lags_the_plant_by_one_period():

@@ -25,7 +25,15 @@ axis, {'name': ..., and the keys where this axis differs (e.g. 'q2_0', 'max_curr
   each period the RPDOs of every node, ONE SYNC, then every node's TPDOs. With canopen.emulate
   the EmulatedElmo hosts one slave per node id on the private virtual bus.
 
-A later backend (mujoco, ethercat): a builder `_build_<name>(config: Mapping) -> Drive` that
+- ethercat: ethercat_backend.backend.EthercatDrive / EthercatAxes: a pysoem (SOEM) master on
+  ethercat.interface (in ethercat.netns), one slave per axis in line order, ONE LRW frame per
+  period for all of them (working counter checked every cycle). With ethercat.emulate the
+  master's raw socket is on one end of a veth pair in a network namespace of its own and the
+  emulated Elmo slaves (ethercat_emulator, a separate process: pysoem holds the GIL while it
+  waits for a frame) answer on the other end; root is needed for both. pysoem is imported only
+  when the backend is built.
+
+A later backend: a builder `_build_<name>(config: Mapping) -> Drive` that
 imports its module inside, and an entry in BUILDERS (and AXES_BUILDERS). An unknown name is a
 DriveConfigError naming `backend` and the allowed values.
 """
@@ -239,6 +247,18 @@ def _build_canopen(config: Mapping[str, Any]) -> Drive:
     return CanopenDrive(cfg)
 
 
+def _build_ethercat(config: Mapping[str, Any]) -> Drive:
+    from .ethercat_backend.backend import build_ethercat
+
+    return build_ethercat(config)
+
+
+def _build_ethercat_axes(config: Mapping[str, Any]) -> DriveAxes:
+    from .ethercat_backend.backend import build_ethercat_axes
+
+    return build_ethercat_axes(config)
+
+
 def _build_sim_axes(config: Mapping[str, Any]) -> DriveAxes:
     from .sim.axes import SimAxes
 
@@ -320,11 +340,13 @@ BUILDERS: dict[str, Builder] = {
     "sim": _build_sim,
     "mujoco": _build_mujoco,  # one axis (MuJoCo's callback is process-wide): SingleAxis
     "canopen": _build_canopen,
+    "ethercat": _build_ethercat,
 }
 BACKENDS: tuple[str, ...] = tuple(BUILDERS)
 AXES_BUILDERS: dict[str, AxesBuilder] = {
     "sim": _build_sim_axes,
     "canopen": _build_canopen_axes,
+    "ethercat": _build_ethercat_axes,
 }
 
 

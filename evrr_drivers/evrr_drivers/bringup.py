@@ -26,6 +26,14 @@ class NodeSpec:
     # {node name: {parameter: value}}; a process hosting composed nodes has several.
     overrides: dict[str, dict[str, str]] = field(default_factory=dict)
     composed: bool = False  # several nodes in one process: no __node remap
+    # A managed node the starter takes to this lifecycle state through the lifecycle
+    # services (like a controller spawner); the node itself starts unconfigured. None: not
+    # managed by the starter (a node without a lifecycle, or one on its own autostart).
+    lifecycle_goal: str | None = None
+
+    @property
+    def fqn(self) -> str:
+        return "/" + self.name
 
     def ros_args(self) -> list[str]:
         args = ["--ros-args"]
@@ -69,6 +77,29 @@ DRIVER_STATES = ("active", "inactive", "unconfigured")
 
 
 OVERRIDE_NODES = ("driver_node", "jump_controller", "monitor")
+
+# The launchers' --backend (evrr_drivers.backends.BACKENDS; tests/test_backend_factory.py
+# checks the two agree, this module stays import-light).
+BACKEND_CHOICES = ("sim", "mujoco", "canopen", "ethercat")
+BACKEND_HELP = ("drive backend: sim (the simulated Elmo on the platform model), mujoco (the "
+                "same simulated Elmo on MuJoCo's physics), canopen (a real Elmo on can0, "
+                "driver_node's canopen.* parameters; add --set driver_node:canopen.emulate=true "
+                "for the emulated one) or ethercat (Elmo drives over EtherCAT on "
+                "ethercat.interface, root; --set driver_node:ethercat.emulate=true for emulated "
+                "slaves on a private veth link) (default: %(default)s)")
+
+
+def backend_refusal(backend: str, extra: dict[str, dict[str, str]]) -> str | None:
+    """Why this user cannot run `backend` (None if it can): checked before any process
+    starts, so nothing is enabled. The ethercat backend needs root (raw sockets; with
+    ethercat.emulate also network namespaces); the driver inherits our privileges."""
+    if backend != "ethercat":
+        return None
+    from .ethercat_backend.netns import missing_privileges
+
+    emulate = _is_true(extra.get("driver_node", {}).get("ethercat.emulate"))
+    missing = missing_privileges(emulate)
+    return ("--backend ethercat needs " + "; ".join(missing)) if missing else None
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, str]]:
@@ -167,9 +198,12 @@ def jump_pipeline(
     DDS hop on the 1 kHz path) or as two processes (driver_node, jump_controller).
     clock='lockstep': simulation time owned by the driver (lockstep_overrides); `operators`
     are further lockstep participants (nodes that hold the clock for their commands).
-    driver_state: the lifecycle state the driver takes by itself (its 'autostart', as a
-    spawner would activate it): active, or inactive / unconfigured for a lifecycle manager
-    (or the user: /driver_node/change_state) to take it on."""
+    driver_state: the lifecycle state to leave driver_node in: active, or inactive /
+    unconfigured for a lifecycle manager (or the user: /driver_node/change_state) to take it
+    on. As separate processes the driver starts unconfigured and the starter drives it there
+    through its lifecycle services (NodeSpec.lifecycle_goal, as a controller spawner does).
+    Composed, the driver is the controller's host in one process: it goes there by itself
+    (its 'autostart'), no service round trip in the start-up."""
     if form not in PIPELINE_FORMS:
         raise ValueError(f"pipeline form {form!r} unknown; allowed: {', '.join(PIPELINE_FORMS)}")
     if driver_state not in DRIVER_STATES:
@@ -185,7 +219,8 @@ def jump_pipeline(
     monitor = {**base.get("monitor", {}), **extra.get("monitor", {})}
     if bag_dir is not None:
         monitor["bag_dir"] = str(bag_dir)
-    driver = {"backend": backend, "autostart": driver_state, **base.get("driver_node", {}),
+    autostart = driver_state if form == "composed" else "unconfigured"
+    driver = {"backend": backend, "autostart": autostart, **base.get("driver_node", {}),
               **extra.get("driver_node", {})}
     controller = {**base.get("jump_controller", {}), **extra.get("jump_controller", {})}
     check_clock({"driver_node": driver, "jump_controller": controller, "monitor": monitor})
@@ -198,7 +233,8 @@ def jump_pipeline(
             {"driver_node": driver, "jump_controller": controller}, composed=True))
     else:
         specs.append(NodeSpec(PACKAGE, "driver_node", "driver_node",
-                              (shared, cfg / "driver.yaml"), {"driver_node": driver}))
+                              (shared, cfg / "driver.yaml"), {"driver_node": driver},
+                              lifecycle_goal=driver_state))
         specs.append(NodeSpec("evrr_control", "jump_controller", "jump_controller",
                               (shared, cfg / "jump_controller.yaml"),
                               {"jump_controller": controller}))

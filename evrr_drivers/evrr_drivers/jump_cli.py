@@ -44,10 +44,13 @@ from evrr_msgs_py import (
 )
 
 from .bringup import (
+    BACKEND_CHOICES,
+    BACKEND_HELP,
     CLOCKS,
     CONFIG_DIR_HELP,
     OVERRIDE_NODES,
     PIPELINE_FORMS,
+    backend_refusal,
     config_dir,
     jump_pipeline,
     parse_overrides,
@@ -252,11 +255,7 @@ exit codes:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="evrr_jump", description=__doc__, epilog=EPILOG,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--backend", choices=("sim", "mujoco", "canopen"), default="sim",
-                        help="drive backend: sim (the simulated Elmo on the platform model), "
-                        "mujoco (the same simulated Elmo on MuJoCo's physics) or canopen (a real Elmo on can0, driver_node's canopen.* parameters; "
-                        "add --set driver_node:canopen.emulate=true for the emulated one) "
-                        "(default: %(default)s)")
+    parser.add_argument("--backend", choices=BACKEND_CHOICES, default="sim", help=BACKEND_HELP)
     parser.add_argument("--pipeline", choices=PIPELINE_FORMS, default="composed",
                         help="composed: controller stepped in the driver's 1 kHz cycle, one "
                         "process; processes: driver and controller as separate processes "
@@ -325,6 +324,10 @@ def main(argv: list[str] | None = None) -> int:
     if refusal:  # before anything is taken or written: an earlier run's files stay as they are
         print(f"error: {refusal}; {OUT_DIR_HINT}", file=sys.stderr)
         return 2
+    refusal = backend_refusal(args.backend, extra)
+    if refusal:  # before any process starts: nothing has been enabled
+        print(f"error: {refusal}", file=sys.stderr)
+        return 2
     cfg = args.config_dir or config_dir()
     for name in ("platform_1dof.yaml", "driver.yaml", "jump_controller.yaml", "monitor.yaml"):
         if not (cfg / name).is_file():
@@ -356,6 +359,14 @@ def main(argv: list[str] | None = None) -> int:
     code = 1
     t_end = time.monotonic() + args.timeout
     launcher.start()
+    # --pipeline processes: driver_node starts unconfigured; configure + activate it here.
+    brought = launcher.bring_up(interrupted.is_set)
+    if brought is not None:  # it refused (its reason is shown): nothing was enabled
+        codes = launcher.stop()
+        interrupted.ignore_further()
+        print(brought[1], file=sys.stderr, flush=True)
+        print(f"[evrr_jump] nodes stopped: {codes}", flush=True)
+        return brought[0]
     rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     op = Operator(state_subscribers=2 if args.pipeline == "composed" else 3, lockstep=lockstep)
     spinner = OperatorSpinner(op)

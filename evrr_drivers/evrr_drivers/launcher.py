@@ -3,6 +3,10 @@ as launch/jump.launch.py, for machines without the `launch` package (PyPI has no
 
 Every child gets the network rule (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set).
 If a node exits unexpectedly, the others are stopped and the exit code is non-zero.
+Managed nodes (NodeSpec.lifecycle_goal: driver_node as its own process) start unconfigured
+and are taken to their goal through the lifecycle services, as a controller spawner does
+(evrr_drivers.lifecycle_spawner; --driver-state names the goal); a configure the node refuses
+stops the run with the node's reason, exit 2, nothing enabled.
 Stop order on Ctrl-C/SIGTERM: controller, driver (zero current, disable), then the monitor so
 the bag holds the safe stop.
 """
@@ -14,7 +18,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -28,12 +32,15 @@ from evrr_msgs_py.runtime import (
 )
 
 from .bringup import (
+    BACKEND_CHOICES,
+    BACKEND_HELP,
     CLOCKS,
     CONFIG_DIR_HELP,
     DRIVER_STATES,
     OVERRIDE_NODES,
     PIPELINE_FORMS,
     NodeSpec,
+    backend_refusal,
     config_dir,
     jump_pipeline,
     parse_overrides,
@@ -108,8 +115,25 @@ class Launcher:
         self.echo = echo
         self.nodes: list[RunningNode] = []
         self._logs: list[IO[bytes]] = []
+        self._domain_id = domain_id
+        self.spawner = None  # a LifecycleSpawner while managed nodes run
 
     def start(self) -> None:
+        managed = [s for s in self.specs if s.lifecycle_goal is not None]
+        if managed:
+            # Its clients before the servers' processes (lifecycle_spawner says why).
+            from .lifecycle_spawner import LifecycleSpawner
+
+            self.spawner = LifecycleSpawner([s.fqn for s in managed], self._domain_id)
+        try:
+            self._start_processes()
+        except BaseException:
+            if self.spawner is not None:
+                self.spawner.close()
+                self.spawner = None
+            raise
+
+    def _start_processes(self) -> None:
         for spec in self.specs:
             cmd = [resolve_executable(spec.package, spec.executable), *spec.ros_args()]
             log_path = None
@@ -127,6 +151,30 @@ class Launcher:
             proc = subprocess.Popen(cmd, env=self.env, stdout=out, stderr=subprocess.STDOUT
                                     if out is not None else None, process_group=0)
             self.nodes.append(RunningNode(spec, proc, log_path))
+
+    def bring_up(self, stop_requested: Callable[[], bool]) -> tuple[int, str] | None:
+        """Take each managed node to its lifecycle goal, in start order; (exit code, what to
+        tell the user) when one fails (its process ended: failure_report), None when all are
+        there or a stop was requested."""
+        if self.spawner is None:
+            return None
+        for node in self.nodes:
+            goal = node.spec.lifecycle_goal
+            if goal is None:
+                continue
+
+            def keep_waiting() -> bool:  # while every node lives and no stop is asked
+                return self.failed() is None and not stop_requested()
+
+            failure = self.spawner.bring_to(node.spec.fqn, goal, keep_waiting)
+            ended = self.failed()
+            if ended is not None:
+                return failure_exit_code(ended), failure_report(ended, "; stopped the others")
+            if failure is not None:
+                return failure.code, failure.message
+            if stop_requested():
+                return None
+        return None
 
     def failed(self) -> RunningNode | None:
         """The first node that exited on its own, if any."""
@@ -155,6 +203,9 @@ class Launcher:
             codes[node.spec.name] = node.process.returncode
         for f in self._logs:
             f.close()
+        if self.spawner is not None:
+            self.spawner.close()
+            self.spawner = None
         return codes
 
 
@@ -173,7 +224,8 @@ exit codes:
   1  a node failed at run time (its error is shown), or a node did not stop cleanly
   2  bad input, before anything is enabled: an option, a --set override, the params files
      or the environment, or a node refusing its configuration (its own error message is
-     shown)
+     shown; with --pipeline processes also driver_node refusing the 'configure' this
+     launcher asks of it)
 """
 
 
@@ -187,10 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         "until a node exits; the drive stays disabled until a jump is\ncommanded (below).",
         epilog=LAUNCH_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--backend", choices=("sim", "mujoco", "canopen"), default="sim",
-                        help="drive backend: sim (the simulated Elmo on the platform model), "
-                        "mujoco (the same simulated Elmo on MuJoCo's physics) or canopen (a real Elmo on can0; --set driver_node:canopen.emulate=true "
-                        "for the emulated one) (default: %(default)s)")
+    parser.add_argument("--backend", choices=BACKEND_CHOICES, default="sim", help=BACKEND_HELP)
     parser.add_argument("--pipeline", choices=PIPELINE_FORMS, default="composed",
                         help="composed: jump_controller stepped inside driver_node's 1 kHz "
                         "cycle, one process (jump_pipeline); processes: driver_node and "
@@ -201,10 +250,13 @@ def main(argv: list[str] | None = None) -> int:
                         "on use_sim_time; the clock starts once the monitor (and a separate "
                         "controller) are up (default: %(default)s)")
     parser.add_argument("--driver-state", choices=DRIVER_STATES, default="active",
-                        help="lifecycle state driver_node takes by itself, as a spawner "
-                        "would: active; inactive (configured, loop running, commands "
-                        "refused) or unconfigured, for a lifecycle manager or the user "
-                        "(/driver_node/change_state) to take on (default: %(default)s)")
+                        help="lifecycle state to leave driver_node in: active; inactive "
+                        "(configured, loop running, commands refused) or unconfigured, for a "
+                        "lifecycle manager or the user (/driver_node/change_state) to take "
+                        "on. --pipeline processes: the driver starts unconfigured and this "
+                        "launcher configures (and activates) it through its lifecycle "
+                        "services, as a controller spawner does; composed: the driver goes "
+                        "there by itself (its autostart) (default: %(default)s)")
     parser.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
                         help=CONFIG_DIR_HELP)
     parser.add_argument("--bag-dir", type=Path, default=None, metavar="DIR",
@@ -224,6 +276,10 @@ def main(argv: list[str] | None = None) -> int:
         extra = parse_overrides(args.overrides)
     except ValueError as exc:
         parser.error(str(exc))
+    refusal = backend_refusal(args.backend, extra)
+    if refusal:  # before any process starts: nothing has been enabled
+        print(f"error: {refusal}", file=sys.stderr)
+        return 2
     try:
         specs = jump_pipeline(args.config_dir or config_dir(), args.backend, args.bag_dir,
                               extra, form=args.pipeline, clock=args.clock,
@@ -237,6 +293,12 @@ def main(argv: list[str] | None = None) -> int:
     except (RosEnvironmentError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    brought = launcher.bring_up(stop.is_set)
+    if brought is not None:  # a managed node refused its goal (or ended): nothing enabled
+        launcher.stop()
+        stop.ignore_further()
+        print(brought[1], file=sys.stderr)
+        return brought[0]
     if args.clock == "lockstep":
         print("[evrr_launch] lockstep clock: simulation time starts once every participant "
               "has sent its permit (the driver's log names any it still waits for)",

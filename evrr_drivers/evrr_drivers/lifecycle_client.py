@@ -9,6 +9,7 @@ The calls block on their own futures; the node must be spun by an executor in an
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 from lifecycle_msgs.msg import Transition
@@ -64,6 +65,16 @@ class LifecycleClient:
             else:
                 time.sleep(0.005)
         return future.result()
+
+    def wait_until_available(self, keep_waiting: Callable[[], bool] = lambda: True) -> bool:
+        """Wait for ~/change_state to appear while keep_waiting() holds (a launcher: while
+        the node's process lives); False when it stopped holding or timeout_s passed."""
+        client = self._clients["change_state"]
+        deadline = time.monotonic() + self.timeout_s
+        while not client.wait_for_service(timeout_sec=0.1):
+            if not keep_waiting() or time.monotonic() >= deadline:
+                return False
+        return True
 
     def state(self) -> str:
         """The node's current state label: 'unconfigured', 'inactive', 'active', ..."""

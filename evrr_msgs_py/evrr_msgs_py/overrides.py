@@ -399,23 +399,3 @@ def check_node_overrides(node: Any, specs: Sequence[ParamSpec]) -> None:
     applied = {n: p.value for n, p in overrides.items()}
     check_param_args(argv, node.get_fully_qualified_name(), node.get_name(), specs, applied)
 
-
-def pre_node_value(argv: Sequence[str], node_name: str, name: str, default: Any) -> Any:
-    """A parameter's value as rcl/rclpy will resolve it from the command line, for the few
-    settings needed before the node exists (the executor of driver_node, jump_pipeline and
-    the monitor): the winning_source for the node (renamed by `-r __node:=`; the root
-    namespace), the file's value or the -p's as rcl types it; `default` when no source sets
-    it (tests/test_driver_node.py checks it against rclpy). Every -p of `name` must be a ROS
-    parameter value and every params file must read: ParameterConfigError (exit 2, no
-    traceback) otherwise."""
-    for _, option, value in ros_options(argv):
-        if option in ("-r", "--remap") and value is not None and value.startswith("__node:="):
-            node_name = value.split(":=", 1)[1]
-    for arg in param_args(argv):
-        if arg.name == name:
-            rcl_value(arg.text, f"node '{node_name}': {argv[arg.position]} "
-                                f"{argv[arg.position + 1]}")
-    winner = winning_source(argv, "/" + node_name, name)
-    if winner is None:
-        return default
-    return winner.value if winner.arg is None else winner.arg.value()

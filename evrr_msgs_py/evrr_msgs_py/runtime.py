@@ -1,6 +1,12 @@
 """Process runtime shared by every node's main(): network defaults, pre-flight checks,
 rclpy init, executor choice, clean shutdown on SIGINT/SIGTERM, exit codes.
 
+The executor: each node that cares declares an `executor` parameter (ParamSpec with the
+choices it supports); run_nodes builds the nodes first and then reads what they declared, so
+rcl's own precedence (params files, `-p`, `-p node:`, `-r __node:=`) decides, with no model
+of it here. Composed nodes that declare different values: exit 2 naming both (one process
+runs one executor). No node declares it: DEFAULT_EXECUTOR.
+
 Exit codes: 0 clean, 2 bad configuration (environment, params file, parameter table, a `-p`
 the node cannot apply: evrr_msgs_py.overrides), 1 runtime failure. A node that fails its
 configuration never starts its work.
@@ -31,6 +37,8 @@ EXIT_RUNTIME_ERROR = 1
 EXIT_CONFIG_ERROR = 2
 
 EXECUTORS = ("single", "multi", "events")
+EXECUTOR_PARAM = "executor"
+DEFAULT_EXECUTOR = "single"
 EXIT_WITH_PARENT_VAR = "EVRR_EXIT_WITH_PARENT"
 
 
@@ -100,6 +108,19 @@ def make_executor(kind: str) -> Executor:
 
         return EventsExecutor()
     raise ConfigurationError(f"executor {kind!r} unknown; allowed: {', '.join(EXECUTORS)}")
+
+
+def executor_of(nodes: Sequence[Node]) -> str:
+    """The executor the nodes declared (their `executor` parameter, as rclpy resolved it);
+    ConfigurationError when composed nodes disagree."""
+    declared = [(n.get_fully_qualified_name(), str(n.get_parameter(EXECUTOR_PARAM).value))
+                for n in nodes if n.has_parameter(EXECUTOR_PARAM)]
+    if len({kind for _, kind in declared}) > 1:
+        raise ConfigurationError(
+            "the nodes of this process ask for different executors ("
+            + ", ".join(f"{fqn}: {EXECUTOR_PARAM}={kind}" for fqn, kind in declared)
+            + f"); one process runs one executor: give them the same '{EXECUTOR_PARAM}'")
+    return declared[0][1] if declared else DEFAULT_EXECUTOR
 
 
 class EvrrNode(Node):
@@ -184,21 +205,14 @@ def _fail(message: str, code: int) -> int:
     return code
 
 
-def run_node(
-    factory: Callable[[], EvrrNode],
-    argv: Sequence[str] | None = None,
-    executor: str = "single",
-) -> int:
+def run_node(factory: Callable[[], EvrrNode], argv: Sequence[str] | None = None) -> int:
     """Run one node until SIGINT/SIGTERM or node.request_exit(); return the exit code."""
-    return run_nodes(lambda: [factory()], argv, executor)
+    return run_nodes(lambda: [factory()], argv)
 
 
-def run_nodes(
-    factory: Callable[[], list[EvrrNode]],
-    argv: Sequence[str] | None = None,
-    executor: str = "single",
-) -> int:
-    """Run nodes composed in one process on one executor (closed in reverse order)."""
+def run_nodes(factory: Callable[[], list[EvrrNode]], argv: Sequence[str] | None = None) -> int:
+    """Run nodes composed in one process on one executor (closed in reverse order); the
+    executor is the one the nodes declared (executor_of)."""
     args = list(sys.argv if argv is None else argv)
     stop = StopRequest().install()  # first: a signal at any moment is a clean stop
     if not exit_with_parent():
@@ -226,9 +240,13 @@ def run_nodes(
             nodes = factory()
             # A -p for a node this process does not run would be ignored by rcl.
             check_node_targets(args, [n.get_fully_qualified_name() for n in nodes])
+            # Read after declaring: rclpy applied rcl's precedence to the `executor` parameter.
+            executor = executor_of(nodes)
         except (ParameterConfigError, ConfigurationError) as exc:
             return _fail(str(exc), EXIT_CONFIG_ERROR)
         exec_ = make_executor(executor)
+        if nodes:  # which one, and that it came from the parameters (a user's check)
+            nodes[0].get_logger().info(f"executor: {executor}")
         for node in nodes:
             exec_.add_node(node)
 

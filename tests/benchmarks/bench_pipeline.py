@@ -269,15 +269,33 @@ class Pipeline:
         self.procs: dict[str, NodeProcess] = {}
         self._resolve = resolve_executable
         self.work = work
+        self.domain_id = domain_id
 
     def start(self) -> None:
-        for spec in self.specs:
-            argv = [self._resolve(spec.package, spec.executable), *spec.ros_args()]
-            proc = NodeProcess(argv, None, self.work / "logs" / f"{spec.name}.log",
-                               env=self.env, cwd=self.work)
-            self.procs[spec.name] = proc
-            _LIVE.add(proc)
-            proc.start()
+        # A managed driver (form processes) starts unconfigured: configure and activate it as
+        # the launchers do (clients first, then the processes, then the calls).
+        managed = [s for s in self.specs if s.lifecycle_goal is not None]
+        spawner = None
+        if managed:
+            from evrr_drivers.lifecycle_spawner import LifecycleSpawner
+
+            spawner = LifecycleSpawner([s.fqn for s in managed], self.domain_id)
+        try:
+            for spec in self.specs:
+                argv = [self._resolve(spec.package, spec.executable), *spec.ros_args()]
+                proc = NodeProcess(argv, None, self.work / "logs" / f"{spec.name}.log",
+                                   env=self.env, cwd=self.work)
+                self.procs[spec.name] = proc
+                _LIVE.add(proc)
+                proc.start()
+            for spec in managed:
+                failure = spawner.bring_to(spec.fqn, spec.lifecycle_goal,
+                                           lambda: self.failed() is None)
+                if failure is not None:
+                    raise RuntimeError(failure.message)
+        finally:
+            if spawner is not None:
+                spawner.close()
 
     def failed(self) -> str | None:
         for name, proc in self.procs.items():

@@ -74,6 +74,23 @@ def int_list(lo: int, hi: int) -> Callable[[str], tuple[int, ...]]:
     return _named(parse, "int_list")
 
 
+def float_list(lo: float, hi: float) -> Callable[[str], tuple[float, ...]]:
+    """Comma-separated finite numbers, each in [lo, hi], at least one, no repeats; in order."""
+    allowed = f"comma-separated numbers, each {lo:g}..{hi:g}, no repeats"
+
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(s) for s in text.split(",") if s.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"allowed {allowed} (got {text!r})") from None
+        if not values or any(not (math.isfinite(v) and lo <= v <= hi) for v in values) \
+                or len(set(values)) < len(values):
+            raise argparse.ArgumentTypeError(f"allowed {allowed} (got {text!r})")
+        return values
+
+    return _named(parse, "float_list")
+
+
 def positive_float(hi: float | None = None) -> Callable[[str], float]:
     """A duration or a rate: finite, > 0."""
     return float_range(0.0, hi, lo_open=True)
@@ -93,5 +110,5 @@ def sched_priority() -> Callable[[str], int]:
     return int_range(0, 99)
 
 
-__all__ = ["DOMAIN_ID_MAX", "domain_id", "float_range", "int_list", "int_range",
+__all__ = ["DOMAIN_ID_MAX", "domain_id", "float_list", "float_range", "int_list", "int_range",
            "positive_float", "positive_int", "sched_priority"]

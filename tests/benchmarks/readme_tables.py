@@ -299,6 +299,44 @@ def render_mujoco(docs: Docs) -> list[str]:
     ]
 
 
+def render_monitor(docs: Docs) -> list[str]:
+    d = docs["bench_monitor"]
+    rows = []
+    for r in d.get("rates", []):
+        cpu = r.get("cpu_percent_of_one_core", {})
+        ms = r.get("motor_states", {})
+        lag = _get(r, "lag_behind_motor_state_us", "knee_state") or {}
+        rows.append([
+            f"{r.get('rate', 0):g}× ({r.get('target_motor_state_hz', 0):,.0f} Hz asked, "
+            f"{r.get('achieved_motor_state_hz') or 0:,.0f} Hz published)",
+            _pct(cpu.get("monitor"), ".1f"), _pct(cpu.get("baseline_bare_subscriber"), ".1f"),
+            _x(cpu.get("ratio")),
+            f"{ms.get('recorded_in_bag', 0):,} of {ms.get('replayed', 0):,} "
+            f"(lost {ms.get('lost', 'n/a')})",
+            f"{_us(lag.get('p50'))} / {_us(lag.get('p99'))}",
+        ])
+    t, m = d.get("targets", {}), d.get("met", {})
+
+    def met(key: str) -> str:
+        v = m.get(key)
+        return "not measured" if v is None else ("**met**" if v else "**not met**")
+
+    return [
+        provenance(docs, "bench_monitor"),
+        f"{d.get('description', '')}. Source: a lockstep jump of "
+        f"{_get(d, 'source', 'sim_seconds') or 0:g} s.",
+        "",
+        *_table(["replay rate", "monitor CPU, % of one core", "bare subscriber (baseline)",
+                 "monitor vs bare", "motor states recorded", "knee_state lag p50 / p99"], rows),
+        "",
+        f"Targets (issue 10): ≤ {t.get('cpu_percent_of_one_core_at_1x_max', 25):g} % of one core "
+        f"at 1 kHz {met('cpu_percent_of_one_core_at_1x_max')}; nothing lost at 5× "
+        f"{met('motor_states_lost_at_5x')}; knee_state lag p99 ≤ "
+        f"{t.get('knee_state_lag_p99_ms_at_1x_max', 5):g} ms at 1 kHz "
+        f"{met('knee_state_lag_p99_ms_at_1x_max')}.",
+    ]
+
+
 Renderer = Callable[[Docs], list[str]]
 # block name -> (the benchmark JSON it reads, renderer)
 BLOCKS: dict[str, tuple[str, Renderer]] = {
@@ -307,6 +345,7 @@ BLOCKS: dict[str, tuple[str, Renderer]] = {
     "driver_loop": ("bench_driver_loop", render_driver_loop),
     "axes": ("bench_axes", render_axes),
     "mujoco": ("bench_mujoco", render_mujoco),
+    "monitor": ("bench_monitor", render_monitor),
 }
 
 

@@ -17,6 +17,11 @@ shortest that still exercises everything with --quick:
                      bare loop
   bench_mujoco       MuJoCo platform vs the project's plant       3 bursts, best of 3, 5 and
                      (no ROS)                                     10 substeps | 1 burst, 5
+  bench_monitor      monitor + recorder fed a recorded jump by    12 s source at 1x, 5x | 4 s
+                     replay, vs a bare subscriber                 source at 1x
+  bench_ethercat     exchange and lateness per 1 kHz cycle,       5 s per variant | 0.5 s
+                     ethercat vs canopen vs sim, 1 and 14 axes
+                     (emulated slaves; ethercat needs root)
 
 Each gets its own ROS_DOMAIN_ID (--domain-base + a fixed offset, default base
 $EVRR_BENCH_DOMAIN_ID or 180) and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST. Output of each
@@ -105,6 +110,16 @@ def summary_axes(doc: dict) -> str:
                f"{_f(goal.get('work_p99_us_below'))} us {'met' if met else 'not met'}"))
 
 
+def summary_monitor(doc: dict) -> str:
+    parts = [f"{_f(r.get('rate'), 'g')}x ({_f(r.get('achieved_motor_state_hz'))} Hz): monitor "
+             f"{_f(_get(r, 'cpu_percent_of_one_core', 'monitor'), '.1f')} % vs bare "
+             f"{_f(_get(r, 'cpu_percent_of_one_core', 'baseline_bare_subscriber'), '.1f')} %, "
+             f"lost {_get(r, 'motor_states', 'lost', default='n/a')}, lag p99 "
+             f"{_f(_get(r, 'lag_behind_motor_state_us', 'knee_state', 'p99'))} us"
+             for r in _get(doc, "rates", default=[])]
+    return "; ".join(parts)
+
+
 def summary_mujoco(doc: dict) -> str:
     default = _get(doc, "comparison", "default_mujoco", default="mujoco_5")
     plant, mj = _get(doc, "engines", "plant", default={}), _get(doc, "engines", default, default={})
@@ -124,6 +139,18 @@ def summary_pipeline(doc: dict) -> str:
         parts.append(f"{form} median {_f(lat.get('median'))} / p99 {_f(lat.get('p99'))} us, "
                      f"missed {_f(100 * missed if missed is not None else None, '.2f')} %")
     return "; ".join(parts) + f" -> {_get(doc, 'recommendation', 'form')}"
+
+
+def summary_ethercat(doc: dict) -> str:
+    parts = []
+    for r in _get(doc, "results", default=[]):
+        if r.get("ok"):
+            parts.append(f"{r.get('backend')} x{r.get('axes')}: exchange p99 "
+                         f"{_f(_get(r, 'exchange_us', 'p99'))} us, lateness p99 "
+                         f"{_f(_get(r, 'lateness_us', 'p99'))} us")
+        else:
+            parts.append(f"{r.get('backend')} x{r.get('axes')}: not run")
+    return "; ".join(parts)
 
 
 # --------------------------------------------------------------------------- the benchmarks
@@ -156,6 +183,9 @@ BENCHMARKS: tuple[Benchmark, ...] = (
               summary_axes),
     Benchmark("bench_mujoco", (), ("--bursts", "1", "--repeat", "1", "--substeps", "5"), None,
               summary_mujoco),
+    Benchmark("bench_monitor", (), ("--quick", "--rates", "1"), 6, summary_monitor),
+    Benchmark("bench_ethercat", ("--seconds", "5"), ("--seconds", "0.5"), None,
+              summary_ethercat),
 )
 BY_NAME = {b.name: b for b in BENCHMARKS}
 

@@ -59,14 +59,30 @@ def start_pipeline(out_dir: Path, domain_id: int, form: str = "composed", backen
                           extra={k: dict(v) for k, v in (extra or {}).items()}, form=form,
                           clock=clock, operators=[OPERATOR] if clock == "lockstep" else ())
     procs: dict[str, NodeProcess] = {}
+    managed = [s for s in specs if s.lifecycle_goal is not None]
+    spawner = None
     try:
+        if managed:  # as the launchers do: clients first, then the processes, then the calls
+            from evrr_drivers.lifecycle_spawner import LifecycleSpawner
+
+            spawner = LifecycleSpawner([s.fqn for s in managed], domain_id)
         for spec in specs:
             argv = [resolve_executable(spec.package, spec.executable), *spec.ros_args()]
             procs[spec.name] = NodeProcess(argv, domain_id=domain_id,
                                            log_path=out_dir / "logs" / f"{spec.name}.log").start()
+        for spec in managed:
+            failure = spawner.bring_to(spec.fqn, spec.lifecycle_goal,
+                                       lambda: all(p.running for p in procs.values()))
+            if failure is not None or not all(p.running for p in procs.values()):
+                raise PipelineError(f"{spec.name} not brought to {spec.lifecycle_goal}: "
+                                    f"{failure.message if failure else 'a node ended'}\n"
+                                    f"{log_tails(procs)}")
     except BaseException:
         stop_pipeline(procs)
         raise
+    finally:
+        if spawner is not None:
+            spawner.close()
     return procs
 
 

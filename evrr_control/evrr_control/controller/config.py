@@ -88,6 +88,8 @@ CONTROLLER_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec(name, default, description, unit=unit, min=lo, max=hi)
     for name, default, unit, lo, hi, description in _ROWS
 ]
+EXECUTOR_PARAM = "executor"  # declared only when the controller runs as its own process
+AXIS_PARAM = "axis"
 # The node's process rather than the jump (no JumpConfig field; evrr_msgs_py.sched says why).
 PROCESS_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec("executor_sched_priority", 40,
@@ -95,6 +97,21 @@ PROCESS_PARAM_SPECS: list[ParamSpec] = [
               "(below the driver loop's 50): a preempted GIL holder delays every answer; 0: "
               "leave them alone. Composed into the driver, the driver's setting applies",
               min=0, max=98),
+    # EventsExecutor: lower overhead than the SingleThreadedExecutor (a test node's round trip
+    # state -> command, median 0.6-1.0 ms vs 1.0-1.1 ms on this machine; p99 ~5 ms for both).
+    # One driver serves N axes and publishes one /evrr/drive_status per axis: the controller
+    # keeps its own axis's (a fault of another axis reaches it as the safe stop the driver
+    # then makes of every axis). Default: evrr_msgs_py.drive.DEFAULT_AXIS.
+    ParamSpec(AXIS_PARAM, "knee",
+              "the driver axis this controller jumps: it reacts only to the /evrr/drive_status "
+              "whose axis is this one (the driver's 'axes' name it); composed into the "
+              "driver it must be the driver's first axis (the one its cycle steps it with)"),
+    # The choices are evrr_msgs_py.runtime.EXECUTORS, spelled out: this module stays rclpy-free.
+    ParamSpec(EXECUTOR_PARAM, "events",
+              "rclpy executor of the controller process (events: rclpy's EventsExecutor, the "
+              "lowest state -> command latency). Composed into the driver (jump_pipeline) the "
+              "controller does not declare it: the driver's executor runs the process",
+              choices=("single", "multi", "events")),
 ]
 _SPEC_BY_NAME = {s.name: s for s in CONTROLLER_PARAM_SPECS}
 # The dataclass defaults are the table's: one source.

@@ -1,11 +1,12 @@
 """jump_controller: the phase state machine on the topics (evrr_model.md §7).
 
 Subscribes /evrr/motor_state (answers every state at once, from the callback, with a
-/evrr/current_command stamped with the state's stamp), /evrr/drive_status and
-/evrr/jump_command; publishes every phase transition on /evrr/jump_phase (latched) and the
-power-state requests the state machine makes on /evrr/drive_request. A timer faults the
-controller when the motor-state stream stops for stale_state_ms (wall clock; simulation time
-with use_sim_time, the driver's lockstep clock).
+/evrr/current_command stamped with the state's stamp), /evrr/drive_status (only the status of
+its `axis`, default knee: a driver of N axes publishes one per axis) and /evrr/jump_command;
+publishes every phase transition on /evrr/jump_phase (latched) and the power-state requests
+the state machine makes on /evrr/drive_request. A timer faults the controller when the
+motor-state stream stops for stale_state_ms (wall clock; simulation time with use_sim_time,
+the driver's lockstep clock).
 
 Composed (jump_pipeline), the controller is stepped inside the driver's cycle: it reads the
 drive status from the cycle and hands its drive requests to it directly, so a request made
@@ -14,9 +15,10 @@ while answering state n acts at cycle n+1, as a command does. Separate, with use
 everything it sends while answering a state reaches the driver before the answer: drive
 requests are published first and acknowledged (reliable QoS) before the command goes out.
 
-    jump_controller [--executor events|single|multi] --ros-args --params-file FILE ...
+    jump_controller --ros-args --params-file FILE ... [-p jump_controller:executor:=single]
 
-(default executor: events, rclpy's EventsExecutor: the lowest state -> command latency.)
+(parameter `executor`, default events: rclpy's EventsExecutor, the lowest state -> command
+latency; read from the declared parameter like every node's: evrr_msgs_py.runtime.)
 
 Exit codes (evrr_msgs_py.runtime): 0 clean, 2 bad parameters (before anything is published),
 1 runtime failure.
@@ -24,7 +26,6 @@ Exit codes (evrr_msgs_py.runtime): 0 clean, 2 bad parameters (before anything is
 
 from __future__ import annotations
 
-import argparse
 import collections
 import sys
 import time
@@ -42,7 +43,7 @@ from evrr_msgs_py.jump import JumpCommand, JumpCommandKind, JumpPhase, PhaseTran
 from evrr_msgs_py.lockstep import PermitPublisher
 from evrr_msgs_py.node_help import ParamSection, help_requested, print_node_help, summary_of
 from evrr_msgs_py.params import declare_parameters
-from evrr_msgs_py.runtime import EXECUTORS, EvrrNode, run_node
+from evrr_msgs_py.runtime import ConfigurationError, EvrrNode, run_node
 from evrr_msgs_py.sched import raise_threads, restore_threads
 from evrr_msgs_py.stamps import NS_PER_S
 from evrr_msgs_py.topics import (
@@ -62,7 +63,13 @@ from evrr_msgs_py import qos
 
 from ..platform_params import model_help_section
 from ..recording.recorder import CdrTemplate, serialize_for_bag
-from .config import CONTROLLER_PARAM_SPECS, NODE_NAME, PROCESS_PARAM_SPECS
+from .config import (
+    AXIS_PARAM,
+    CONTROLLER_PARAM_SPECS,
+    EXECUTOR_PARAM,
+    NODE_NAME,
+    PROCESS_PARAM_SPECS,
+)
 from .core import CommandResult, StepOutput, make_cycle_hook
 from .factory import ALL_PARAM_SPECS, build_state_machine
 
@@ -82,8 +89,13 @@ class JumpControllerNode(EvrrNode):
         self._raised_threads: list[int] = []  # set to SCHED_FIFO here, set back in close()
         where = f"node '{self.get_fully_qualified_name()}'"
         # All validation first: a bad configuration raises before any topic exists.
-        values = declare_parameters(self, ALL_PARAM_SPECS)
+        # Composed, the process and its executor are the driver's: no `executor` here (a -p
+        # for it is refused as unknown rather than silently ignored).
+        values = declare_parameters(self, [s for s in ALL_PARAM_SPECS
+                                           if not (composed and s.name == EXECUTOR_PARAM)])
         self.machine = build_state_machine(values, where)
+        self.axis = str(values[AXIS_PARAM])
+        self._foreign_axes: set[str] = set()  # axes whose statuses were ignored (logged once)
         cfg = self.machine.config
         log = self.get_logger()
 
@@ -178,7 +190,15 @@ class JumpControllerNode(EvrrNode):
         self._cmd_pub.publish(self._cmd_cdr(state.stamp_ns, (out.iq_command,)))
 
     def bind_cycle(self, cycle) -> None:
-        """Composed: the driver's DriverCycle, before its loop starts (DriverNode(bind_cycle=))."""
+        """Composed: the driver's DriverCycle, before its loop starts (DriverNode(bind_cycle=)).
+        The cycle steps its hook with its first axis's state: ConfigurationError (the
+        driver's configure fails with it) when that is not this controller's `axis`."""
+        axes = tuple(cycle.axes)
+        if axes[0] != self.axis:
+            raise ConfigurationError(
+                f"node '{self.get_fully_qualified_name()}': parameter '{AXIS_PARAM}' is "
+                f"'{self.axis}', but composed the controller jumps the driver's first axis, "
+                f"'{axes[0]}' (its axes: {', '.join(axes)})")
         self._cycle = cycle
 
     def cycle_hook(self):
@@ -197,6 +217,7 @@ class JumpControllerNode(EvrrNode):
 
         def drive_status():
             cycle = self._cycle
+            # The first axis's: this controller's (bind_cycle checked it).
             return cycle.status if cycle is not None else None
 
         return make_cycle_hook(self.machine, on_output=on_output, drive_status=drive_status)
@@ -207,9 +228,19 @@ class JumpControllerNode(EvrrNode):
 
     def _on_drive_status(self, msg) -> None:
         try:
-            self.machine.set_drive_status(DriveStatus.from_msg(msg))
+            status = DriveStatus.from_msg(msg)
         except ContractError as exc:
             self.get_logger().error(f"malformed drive status ignored: {exc}")
+            return
+        if status.axis != self.axis:
+            # Another axis of the same driver: not ours (its fault safe-stops every axis,
+            # and our own axis's status says so).
+            if status.axis not in self._foreign_axes:
+                self._foreign_axes.add(status.axis)
+                self.get_logger().info(f"drive status of axis '{status.axis}' ignored (this "
+                                       f"controller's axis: '{self.axis}')")
+            return
+        self.machine.set_drive_status(status)
 
     def _on_jump_command(self, msg) -> None:
         try:
@@ -287,8 +318,6 @@ HELP_SUMMARY = (
     "(Iq = iq_peak) up to take-off detection, then flight PD and landing; with auto_start: "
     "true it positions and jumps by itself. Answers every /evrr/motor_state with a "
     "/evrr/current_command; every phase transition on /evrr/jump_phase.")
-EXECUTOR_HELP = ("rclpy executor (default events: rclpy's EventsExecutor, the lowest state -> "
-                 "command latency); before --ros-args")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -296,17 +325,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if help_requested(args):  # before anything touches ROS: --help never starts the node
         return print_node_help(
             NODE_NAME, HELP_SUMMARY, [controller_help_section(), model_help_section()],
-            options=[(f"--executor {{{','.join(EXECUTORS)}}}", EXECUTOR_HELP)],
             example=f"{NODE_NAME} --ros-args --params-file config/platform_1dof.yaml "
                     "--params-file config/jump_controller.yaml -p jump_controller:q2_0:=-2.0")
-    parser = argparse.ArgumentParser(prog="jump_controller", add_help=False)
-    # EventsExecutor: lower overhead than the SingleThreadedExecutor (a test node's round trip
-    # state -> command, median 0.6-1.0 ms vs 1.0-1.1 ms on this machine; p99 ~5 ms for both).
-    parser.add_argument("--executor", choices=EXECUTORS, default="events")
-    # Only what precedes --ros-args is ours; ROS arguments pass through untouched.
-    split = args.index("--ros-args") if "--ros-args" in args else len(args)
-    own, rest = parser.parse_known_args(args[1:split])
-    return run_node(JumpControllerNode, [args[0], *rest, *args[split:]], executor=own.executor)
+    return run_node(JumpControllerNode, args)  # its declared `executor` (evrr_msgs_py.runtime)
 
 
 if __name__ == "__main__":

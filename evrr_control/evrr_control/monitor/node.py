@@ -40,11 +40,9 @@ from evrr_msgs_py.jump import JumpReport, PhaseTransition
 from evrr_msgs_py.knee import ComVelocity, JointPower, KneeState
 from evrr_msgs_py.lockstep import PermitPublisher
 from evrr_msgs_py.node_help import ParamSection, help_requested, print_node_help, summary_of
-from evrr_msgs_py.overrides import pre_node_value
-from evrr_msgs_py.params import ParameterConfigError, ParamSpec, declare_parameters
+from evrr_msgs_py.params import ParamSpec, declare_parameters
 from evrr_msgs_py.runtime import (
     EXECUTORS,
-    EXIT_CONFIG_ERROR,
     ConfigurationError,
     EvrrNode,
     run_node,
@@ -456,13 +454,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                           "\"monitor\" table)", MONITOR_PARAM_SPECS), model_help_section()],
             example=f"{NODE_NAME} --ros-args --params-file config/platform_1dof.yaml "
                     "--params-file config/monitor.yaml -p monitor:bag_dir:=runs/my_bag")
-    try:
-        executor = pre_node_value(args, NODE_NAME, "executor", _SPECS["executor"].default)
-        _SPECS["executor"].check_value(executor, f"node '{NODE_NAME}'")
-    except ParameterConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        return EXIT_CONFIG_ERROR
-    return run_node(MonitorNode, args, executor=str(executor))
+    return run_node(MonitorNode, args)  # its declared `executor` (evrr_msgs_py.runtime)
 
 
 if __name__ == "__main__":

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from evrr_control.platform_params import MODEL_PARAM_SPECS
 from evrr_msgs_py.lockstep import CLOCK_CHOICES
-from evrr_msgs_py.overrides import pre_node_value
 from evrr_msgs_py.params import ParameterConfigError, ParamSpec
 
 from ..backends import AXES_KEY, NAME_KEY
@@ -27,6 +26,7 @@ from ..command_slot import (
     MAX_AGE_LIMIT,
 )
 from ..drive import BACKENDS
+from ..ethercat_backend.config import ETHERCAT_PARAM_SPECS
 from ..rt_loop import RtSettings, RtSetupError, parse_affinity
 
 NODE_NAME = "driver_node"
@@ -85,6 +85,8 @@ AXIS_NAME = re.compile(r"[a-z][a-z0-9_]*\Z")
 AUTOSTART_PARAM = "autostart"
 # Backends that drive only simulated hardware (lockstep allowed), with the sim.* settings.
 SIMULATED_BACKENDS = ("sim", "mujoco")
+# Bus backends and the parameter that puts the emulated Elmo behind them (lockstep allowed).
+EMULATE_PARAMS = {"canopen": "canopen.emulate", "ethercat": "ethercat.emulate"}
 AUTOSTART_CHOICES = ("unconfigured", "inactive", "active")
 
 DRIVER_PARAM_SPECS: list[ParamSpec] = [
@@ -198,6 +200,7 @@ SIM_PARAM_SPECS: list[ParamSpec] = [
 # is open (DriverNode._refuse_while_configured), never silently ignored.
 NODE_PARAM_SPECS: list[ParamSpec] = (
     DRIVER_PARAM_SPECS + SIM_PARAM_SPECS + list(CANOPEN_PARAM_SPECS)
+    + list(ETHERCAT_PARAM_SPECS)
 )
 ALL_PARAM_SPECS: list[ParamSpec] = NODE_PARAM_SPECS + list(MODEL_PARAM_SPECS)
 _SPEC_BY_NAME = {s.name: s for s in ALL_PARAM_SPECS}
@@ -274,10 +277,11 @@ class DriverConfig:
         clock = str(values["clock"])
         backend = str(values["backend"])
         if clock == "lockstep" and not _simulated(backend, values):
+            emulate = EMULATE_PARAMS.get(backend, "canopen.emulate")
             raise ParameterConfigError(
                 f"node '{NODE_NAME}': parameter 'clock' = 'lockstep' needs a simulated drive, "
-                f"but backend '{backend}' without canopen.emulate drives real hardware "
-                "(use clock: realtime, or canopen.emulate: true)")
+                f"but backend '{backend}' without {emulate} drives real hardware "
+                f"(use clock: realtime, or {emulate}: true)")
         participants = tuple(str(p) for p in values["lockstep.participants"] if str(p))
         source = str(values["lockstep.command_source"])
         if len(set(participants)) != len(participants):
@@ -376,8 +380,9 @@ def _node_ids(values: Mapping[str, Any], axes: tuple[str, ...]) -> tuple[int, ..
 
 def _simulated(backend: str, values: Mapping[str, Any]) -> bool:
     """Whether the backend drives simulated hardware only (lockstep is allowed)."""
-    return backend in SIMULATED_BACKENDS or (backend == "canopen"
-                                             and bool(values.get("canopen.emulate")))
+    emulate = EMULATE_PARAMS.get(backend)
+    return backend in SIMULATED_BACKENDS or (emulate is not None
+                                             and bool(values.get(emulate)))
 
 
 def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_s: float,
@@ -392,9 +397,17 @@ def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_
                 continue  # None in SimElmoConfig: derived from the motor model
             cfg[key] = value
         return cfg
-    # canopen: its own keys plus the control period and, for canopen.emulate, the emulated
-    # drive's settings (the sim keys and the platform). One drive: the first axis's node id.
+    # canopen / ethercat: its own keys plus the control period and, for <bus>.emulate, the
+    # emulated drive's settings (the sim keys and the platform).
     cfg = drive_config("sim", values, platform, period_s)
+    if backend == "ethercat":
+        cfg.update({k: v for k, v in values.items() if k.startswith("ethercat.")})
+        cfg[MAX_CURRENT_KEY] = float(values["iq_limit_a"])  # written to 0x6073, read back
+        cfg["loop_sched_priority"] = int(values["sched_priority"])  # for the configure timing
+        if lockstep_reply_timeout_s > 0.0:  # the emulated slaves' frame is waited for
+            cfg[LOCKSTEP_REPLY_KEY] = lockstep_reply_timeout_s
+        return cfg
+    # canopen: one drive: the first axis's node id.
     cfg.update({k: v for k, v in values.items()
                 if k.startswith("canopen.") and k != NODE_IDS_PARAM})
     cfg[NODE_ID_KEY] = int(values.get(NODE_IDS_PARAM, [1])[0])
@@ -409,8 +422,9 @@ def drive_config(backend: str, values: Mapping[str, Any], platform: Any, period_
 def axes_config(values: Mapping[str, Any], platform: Any, config: DriverConfig,
                 lockstep_reply_timeout_s: float = 0.0) -> dict[str, Any]:
     """The mapping make_axes() gets: drive_config()'s (shared by every axis) and one entry per
-    axis with its own values (evrr_drivers.backends: {'name', 'q2_0', and on canopen
-    'canopen.node_id', 'max_current_a'})."""
+    axis with its own values (evrr_drivers.backends: {'name', 'q2_0', on canopen
+    'canopen.node_id', and on canopen and ethercat 'max_current_a'}; on ethercat axis i is
+    slave i in line order)."""
     backend = config.backend
     cfg = drive_config(backend, values, platform, config.period_s, lockstep_reply_timeout_s)
     q2_0s = config.axis_q2_0 or (float(values["sim.q2_0"]),) * len(config.axes)
@@ -419,15 +433,10 @@ def axes_config(values: Mapping[str, Any], platform: Any, config: DriverConfig,
         axis: dict[str, Any] = {NAME_KEY: name, "q2_0": q2_0s[i]}
         if backend == "canopen":
             axis[NODE_ID_KEY] = config.node_ids[i]
-            axis[MAX_CURRENT_KEY] = config.iq_limits[i]  # each drive enforces its own (0x6073)
+        if backend in EMULATE_PARAMS:  # each drive enforces its own limit (0x6073)
+            axis[MAX_CURRENT_KEY] = config.iq_limits[i]
         axes.append(axis)
     cfg[AXES_KEY] = axes
     return cfg
 
-
-def executor_choice(argv: Sequence[str]) -> str:
-    spec = _SPEC_BY_NAME["executor"]
-    value = pre_node_value(argv, NODE_NAME, "executor", spec.default)
-    spec.check_value(value, f"node '{NODE_NAME}'")
-    return str(value)
 

@@ -84,6 +84,13 @@ def diagnostics_array(
     statuses = [loop]
     statuses += [s.to_msg() for s in cycle.statuses if s is not None]  # one per axis
     statuses.append(watchdog)
+    bus = getattr(cycle.drive, "bus_diagnostics", None)
+    if bus is not None:  # a fieldbus master's own counters (ethercat: frames, working counter)
+        name, ok, message, values = bus()
+        statuses.append(DiagnosticStatus(
+            level=DiagnosticStatus.OK if ok else DiagnosticStatus.ERROR, name=name,
+            hardware_id=node_name, message=message,
+            values=[_kv(k, v) for k, v in values.items()]))
     msg = DiagnosticArray(status=statuses)
     msg.header.stamp = time_from_ns(stamp_ns)
     return msg

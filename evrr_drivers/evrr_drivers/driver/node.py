@@ -60,7 +60,6 @@ from evrr_msgs_py.lockstep import LockstepPermit
 from evrr_msgs_py.node_help import ParamSection, help_requested, print_node_help, summary_of
 from evrr_msgs_py.params import ParameterConfigError, declare_parameters
 from evrr_msgs_py.runtime import (
-    EXIT_CONFIG_ERROR,
     EXIT_RUNTIME_ERROR,
     ConfigurationError,
     EvrrNode,
@@ -91,7 +90,6 @@ from .config import (
     NODE_PARAM_SPECS,
     DriverConfig,
     axes_config,
-    executor_choice,
 )
 from .cycle import CycleHook, DriverCycle, raw_publish
 from .diagnostics import DIAGNOSTICS_PERIOD_S, _kv, diagnostics_array
@@ -636,18 +634,6 @@ class DriverNode(LifecycleNodeMixin, EvrrNode):
         self._teardown()
 
 
-def run_with_executor(runner: Callable[[list[str], str], int],
-                      argv: Sequence[str] | None = None) -> int:
-    """Resolve the 'executor' parameter before any node exists, then run."""
-    args = list(sys.argv if argv is None else argv)
-    try:
-        executor = executor_choice(args)
-    except ParameterConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        return EXIT_CONFIG_ERROR
-    return runner(args, executor)
-
-
 def driver_help_section() -> ParamSection:
     return ParamSection("parameters of driver_node (config/driver.yaml; the README's "
                         "\"driver_node\" table)", NODE_PARAM_SPECS)
@@ -669,7 +655,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return print_node_help(NODE_NAME, HELP_SUMMARY,
                                [driver_help_section(), model_help_section()],
                                example=HELP_EXAMPLE.format(prog=NODE_NAME, more=""))
-    return run_with_executor(lambda args, ex: run_node(DriverNode, args, executor=ex), args)
+    return run_node(DriverNode, args)
 
 
 if __name__ == "__main__":

@@ -19,9 +19,11 @@ stops on it.
 from __future__ import annotations
 
 import contextlib
+import os
 import struct
+import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 from evrr_msgs_py.drive import DriveRequestKind, DriveState
@@ -33,8 +35,9 @@ from ..units import DriveConfigError, DriveError, ElmoUnits, PositionUnwrapper
 from . import objects as o
 from .config import EthercatConfig
 from .emulated_link import EmulatedSegment
-from .frames import AlState, al_state_name, al_status_text
+from .frames import AL_ERROR, AlState, al_state_name, al_status_text
 from .master import EthercatMaster, SlaveIdentity
+from .netns import LinkError
 
 _RX = struct.Struct("<Hh")  # controlword, target torque (RXPDO_OBJECTS)
 _TX = struct.Struct("<HiihH")  # statusword, position, velocity, current, error (TXPDO_OBJECTS)
@@ -87,12 +90,31 @@ class EthercatAxes(SequencedAxes):
         self.stats = {"cycles": 0, "bad_frames": 0, "max_consecutive_bad": 0}
         self._opened = False
         self._closed = False
+        self.exchange_measured_ns: tuple[int, int] | None = None  # (p50, p99) at configure
+        self._where = self.config.interface
 
     # -- properties -------------------------------------------------------------------------
     @property
     def fault(self) -> str:
         """Why every axis counts as DISCONNECTED ('' while none does)."""
         return self._fault
+
+    def bus_diagnostics(self) -> tuple[str, bool, str, dict[str, Any]]:
+        """(name, ok, message, values) of the bus's /diagnostics status (driver/diagnostics):
+        the master's frame counters, read from another thread (ints: no torn values)."""
+        s = self.stats
+        measured = self.exchange_measured_ns
+        values: dict[str, Any] = {
+            "interface": self._where, "slaves": len(self.axes),
+            "expected_wkc": self._expected_wkc, "cycles": s["cycles"],
+            "bad_frames": s["bad_frames"], "max_consecutive_bad": s["max_consecutive_bad"],
+            "max_bad_frames": self.config.max_bad_frames, "dc_sync0": self.config.dc_sync0,
+            "configure_exchange_p50_us": measured[0] / 1e3 if measured else "not measured",
+            "configure_exchange_p99_us": measured[1] / 1e3 if measured else "not measured",
+            "fault": self._fault}
+        message = self._fault or (f"{s['cycles']} cycles, {s['bad_frames']} bad frames, "
+                                  f"{len(self.axes)} slave(s) on {self._where}")
+        return "evrr/ethercat_bus", not self._fault, message, values
 
     # -- open ------------------------------------------------------------------------------
     def open(self) -> None:
@@ -104,14 +126,28 @@ class EthercatAxes(SequencedAxes):
         try:
             ifname, netns = cfg.interface, cfg.netns
             if cfg.emulate:
+                # Lockstep may hold the clock (no frame) for longer than any watchdog.
                 self.segment = EmulatedSegment(len(self.axes), self._emulated_settings,
-                                               rt_priority=cfg.emulator_rt_priority).start()
+                                               watchdog_ms=0.0 if cfg.lockstep else 100.0,
+                                               rt_priority=cfg.emulator_rt_priority)
+                try:
+                    self.segment.start()
+                except LinkError as exc:  # not root, no `ip`, the emulator refused
+                    raise DriveConfigError("ethercat.emulate", True,
+                                           f"an emulated segment this process can make: {exc}"
+                                           ) from exc
                 ifname, netns = self.segment.master_if, self.segment.netns
             m = self.master = EthercatMaster(
                 ifname, [SlaveIdentity(a.config.vendor_id, a.config.product_code or None,
                                        a.config.revision or None) for a in self.axes],
                 netns=netns, state_timeout_s=cfg.state_timeout_s,
-                receive_timeout_us=cfg.receive_timeout_us, allow_ip=cfg.allow_ip)
+                receive_timeout_us=cfg.frame_timeout_us, allow_ip=cfg.allow_ip)
+            self._where = m.where
+            if self.segment is not None:  # for a capture on it, or `ip -n <netns> link`
+                print(f"[ethercat] emulated segment: netns {netns}, master end {ifname}, "
+                      f"slave end {self.segment.link.slave_if}, emulator pid "
+                      f"{self.segment.process.pid if self.segment.process else '-'}",
+                      file=sys.stderr, flush=True)
             m.open()
             self.identities = m.scan()
             m.require_state(AlState.PREOP)
@@ -124,6 +160,8 @@ class EthercatAxes(SequencedAxes):
                 axis.slave.output = _RX.pack(DISABLE_VOLTAGE, 0)
             m.operational(period_s=cfg.period_s)
             self._expected_wkc = m.expected_wkc
+            if cfg.measure_exchanges and not cfg.lockstep:
+                self._measure_exchanges(cfg.measure_exchanges)
             for axis in self.axes:
                 axis.last = _TX.unpack(axis.slave.input)
                 axis.seq = DriveSequencing()
@@ -133,6 +171,38 @@ class EthercatAxes(SequencedAxes):
             self._teardown()
             raise
         self._opened = True
+
+    def _measure_exchanges(self, n: int) -> None:
+        """Time n exchanges (outputs as they are: disabled) and refuse a control period the
+        p99 does not fit in, or as many bad frames in a row as the cycle counts a fault."""
+        m = self.master
+        assert m is not None
+        times, bad, run, worst = [], 0, 0, 0
+        with _loop_scheduling(self.config.loop_sched_priority):
+            for _ in range(n):
+                t0 = time.perf_counter_ns()
+                wkc = m.exchange()
+                times.append(time.perf_counter_ns() - t0)
+                run = run + 1 if wkc != self._expected_wkc else 0
+                bad += run > 0
+                worst = max(worst, run)
+                time.sleep(self.config.period_s / 2)  # paced, as the loop's exchanges are
+        times.sort()
+        p50, p99 = times[len(times) // 2], times[min(len(times) - 1, (len(times) * 99) // 100)]
+        self.exchange_measured_ns = (p50, p99)
+        period_ns = round(self.config.period_s * 1e9)
+        if p99 > period_ns:  # (a frame that never came took the receive timeout)
+            raise DriveConfigError(
+                "control_rate_hz", f"{1.0 / self.config.period_s:g} Hz (period "
+                f"{period_ns / 1e3:g} us)", f"a period the process-data exchange fits in: "
+                f"{n} exchanges at configure took p50 {p50 / 1e3:.0f} us, p99 "
+                f"{p99 / 1e3:.0f} us on {m.where} ({len(self.axes)} slave(s)"
+                + (f", {bad} without their frame back" if bad else "") + ")")
+        if worst >= self.config.max_bad_frames:
+            raise DriveError(f"ethercat: {worst} process-data exchanges in a row at configure "
+                             f"came back without the expected working counter "
+                             f"{self._expected_wkc} on {m.where} ({bad} of {n}; "
+                             f"ethercat.max_bad_frames = {self.config.max_bad_frames})")
 
     def _configure_coe(self, axis: _Axis) -> None:
         m, cfg, i = self.master, axis.config, axis.index
@@ -194,6 +264,8 @@ class EthercatAxes(SequencedAxes):
         if m is None or not self._opened:
             raise DriveError("ethercat drive not open (call open() first)" if not self._closed
                              else "ethercat drive closed")
+        if not self._cycles:
+            self._resume_op()
         for axis, iq in zip(self.axes, iq_targets, strict=True):
             seq = axis.seq
             axis.slave.output = _RX.pack(seq.next_controlword() & 0xFFFF,
@@ -218,6 +290,22 @@ class EthercatAxes(SequencedAxes):
             elif not good or self._cycles % self.config.state_check_cycles == 0:
                 self._check_states()
         return [self._feedback(axis) for axis in self.axes]
+
+    def _resume_op(self) -> None:
+        """Before the loop's first period: slaves whose process-data watchdog fired while the
+        driver set up its loop after open() (mlockall, threads: easily 100 ms with no frame)
+        are taken back to OP (error acknowledged). Nothing was enabled; a slave that does not
+        come back is a fault at this first period, as any later one."""
+        m = self.master
+        assert m is not None
+        try:
+            if all(status == int(AlState.OP) for status, _ in m.states()):
+                return
+            m.request_state(int(AlState.SAFEOP) | AL_ERROR)  # SAFEOP, error acknowledged
+            m.operational(period_s=self.config.period_s)
+        except Exception as exc:
+            print(f"[ethercat] slaves not back in OP before the first period: {exc}",
+                  file=sys.stderr, flush=True)
 
     def _feedback(self, axis: _Axis) -> DriveFeedback:
         sw, pos, vel, cur, err = axis.last
@@ -248,11 +336,20 @@ class EthercatAxes(SequencedAxes):
     def _set_fault(self, text: str) -> None:
         self._fault = text
         self.safe_stop(text)
+        if self.master is not None:
+            # Lockstep waited long for each frame (determinism); a latched fault needs no
+            # more frames, so a dead link must not hold every later period that long.
+            self.master.receive_timeout_us = self.config.receive_timeout_us
 
     # -- close -------------------------------------------------------------------------------
     def close(self) -> None:
         if self._closed:
             return
+        if self._opened:  # the control loop's totals (the disabling exchanges below aside)
+            st = self.stats
+            print(f"[ethercat] closing {self._where}: {st['cycles']} cycles, "
+                  f"{st['bad_frames']} bad frames (at most {st['max_consecutive_bad']} in a "
+                  f"row), fault: {self._fault or 'none'}", file=sys.stderr, flush=True)
         if self._opened and not self._fault:
             self.request(DriveRequestKind.DISABLE)
             for _ in range(_CLOSE_CYCLES):
@@ -351,6 +448,24 @@ class EthercatDrive(SequencedDrive):
 
     def __repr__(self) -> str:
         return repr(self.bus).replace("EthercatAxes", "EthercatDrive", 1)
+
+
+@contextlib.contextmanager
+def _loop_scheduling(priority: int) -> Iterator[None]:
+    """This thread at the control loop's SCHED_FIFO priority for the block (as it is, if 0 or
+    not permitted), then back to its own."""
+    old = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        if priority:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, ValueError):
+        priority = 0
+    try:
+        yield
+    finally:
+        if priority:
+            with contextlib.suppress(OSError, ValueError):
+                os.sched_setscheduler(0, old[0], old[1])
 
 
 def _pysoem_available() -> None:

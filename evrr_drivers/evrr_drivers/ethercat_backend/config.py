@@ -14,6 +14,12 @@ from ..units import DriveConfigError
 
 PREFIX = "ethercat."
 PEAK_CURRENT_KEY = "peak_current"  # A, checked against the drive's units
+# Lockstep (emulated slaves only): the frame is waited for this long instead of
+# receive_timeout_us, and the emulator's process-data watchdog is off (the clock may pause).
+LOCKSTEP_REPLY_KEY = "lockstep_reply_timeout_s"
+# The control loop's SCHED_FIFO priority (the driver's sched_priority): the exchanges timed at
+# configure run at it, so they measure what the loop will see, not the executor's scheduling.
+LOOP_PRIORITY_KEY = "loop_sched_priority"
 
 ETHERCAT_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec("ethercat.interface", "eth0",
@@ -42,16 +48,22 @@ ETHERCAT_PARAM_SPECS: list[ParamSpec] = [
               "s", min=0.01, max=60.0),
     ParamSpec("ethercat.receive_timeout_us", 800,
               "time the process-data frame has to come back", "us", min=50, max=100_000),
+    ParamSpec("ethercat.measure_exchanges", 200,
+              "process-data exchanges timed at configure (in OP, drives disabled): their p99 "
+              "must fit in the control period, or configure fails naming both (0: not "
+              "measured; lockstep never measures)", "exchanges", min=0, max=100_000),
     ParamSpec("ethercat.mode_timeout_s", 0.5,
               "time the drive has to show cyclic synchronous torque in 0x6061", "s",
               min=0.01, max=10.0),
     ParamSpec("ethercat.dc_sync0", False,
-              "distributed-clock SYNC0 (off: free run, the frame itself paces the drive)"),
+              "distributed-clock SYNC0 (off, the only value for now: free run, each period's "
+              "frame paces the drives; true is refused at configure)"),
     ParamSpec("ethercat.emulate", False,
               "an emulated Elmo slave on a private veth link in a network namespace"),
-    ParamSpec("ethercat.emulator_rt_priority", 0,
-              "SCHED_FIFO priority of the emulated slaves' process (0: normal scheduling)",
-              min=0, max=99),
+    ParamSpec("ethercat.emulator_rt_priority", 49,
+              "SCHED_FIFO priority of the emulated slaves' process, below the loop's (a real "
+              "ESC answers in hardware whatever the host does; 0: normal scheduling, frames "
+              "then go missing on a loaded host)", min=0, max=99),
 ]
 
 _BY_NAME = {spec.name: spec for spec in ETHERCAT_PARAM_SPECS}
@@ -70,26 +82,46 @@ class EthercatConfig:
     state_check_cycles: int = 10
     state_timeout_s: float = 2.0
     receive_timeout_us: int = 800
+    measure_exchanges: int = 0  # the driver passes its parameter (200 by default)
     mode_timeout_s: float = 0.5
     dc_sync0: bool = False
     emulate: bool = False
-    emulator_rt_priority: int = 0
+    emulator_rt_priority: int = 49
     period_s: float = 0.001
     max_current_a: float = 0.0
     peak_current_a: float | None = None
+    lockstep_reply_timeout_s: float = 0.0
+    loop_sched_priority: int = 0
+
+    @property
+    def lockstep(self) -> bool:
+        return self.lockstep_reply_timeout_s > 0.0
+
+    @property
+    def frame_timeout_us(self) -> int:
+        """How long an exchange waits for its frame."""
+        if self.lockstep:
+            return max(self.receive_timeout_us, round(self.lockstep_reply_timeout_s * 1e6))
+        return self.receive_timeout_us
 
     def __post_init__(self) -> None:
         check_bus_config(self, _BY_NAME, PREFIX)
+        if self.lockstep and not self.emulate:
+            raise DriveConfigError(LOCKSTEP_REPLY_KEY, self.lockstep_reply_timeout_s,
+                                   "0 unless ethercat.emulate (lockstep needs a simulated drive)")
         if self.dc_sync0:
-            # SOEM's ec_configdc + dc_sync need DC registers the emulated slave does not have,
-            # and free run is what the 1 kHz loop with one frame per period already gives.
+            # SOEM's ec_configdc + dc_sync need DC registers the emulated slave does not have
+            # (it reports no DC support), so SYNC0 could not be tested here; free run, the
+            # frame of each period pacing the drives, is what the 1 kHz loop already gives.
             raise DriveConfigError("ethercat.dc_sync0", True,
-                                   "false (distributed-clock SYNC0 is not implemented yet)")
+                                   "false (distributed-clock SYNC0 is not implemented: the "
+                                   "backend runs the drives free-run, one frame per period)")
 
     @classmethod
     def from_mapping(cls, config: Mapping[str, Any], other_keys: Iterable[str] = ()
                      ) -> tuple[EthercatConfig, dict[str, Any]]:
-        """('ethercat.*' plus control_period/max_current_a/peak_current, the rest): the rest
+        """('ethercat.*' plus control_period/max_current_a/peak_current/
+        lockstep_reply_timeout_s, the rest): the rest
         must be among other_keys (the emulated drive's settings); anything else is a
         DriveConfigError naming the key."""
         if not isinstance(config, Mapping):
@@ -109,6 +141,15 @@ class EthercatConfig:
                 rest[key] = value
             elif key == MAX_CURRENT_KEY:
                 values["max_current_a"] = float(value) if isinstance(value, int) else value
+            elif key == LOCKSTEP_REPLY_KEY:
+                if not isinstance(value, int | float) or isinstance(value, bool) or \
+                        not 0.0 <= value <= 3600.0:
+                    raise DriveConfigError(key, value, "a number in [0, 3600] s")
+                values["lockstep_reply_timeout_s"] = float(value)
+            elif key == LOOP_PRIORITY_KEY:
+                if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 99:
+                    raise DriveConfigError(key, value, "an integer in [0, 99]")
+                values["loop_sched_priority"] = value
             elif key == PEAK_CURRENT_KEY:
                 rest[key] = value
                 if isinstance(value, int | float) and not isinstance(value, bool):

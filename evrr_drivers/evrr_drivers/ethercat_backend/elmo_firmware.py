@@ -10,6 +10,7 @@ physics is the project's."""
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable
 from typing import Any
 
 from ..cia402 import ModesOfOperation
@@ -55,9 +56,12 @@ class ElmoFirmware:
     """layout: identity and memory layout (the same the SII describes); device: the simulated
     drive; mailbox_in_size: SM1 length."""
 
-    def __init__(self, device: Any, layout: SlaveLayout) -> None:
+    def __init__(self, device: Any, layout: SlaveLayout,
+                 unmappable: Iterable[int] = ()) -> None:
         self.device = device
         self.layout = layout
+        # Objects this firmware will not map (an older firmware, a refused mapping to test).
+        self.unmappable = frozenset(unmappable)
         device.mode_of_operation = int(ModesOfOperation.NO_MODE)  # until the master sets 0x6060
         self.od = self._build_od()
         self.od.on_write = self._on_write
@@ -142,7 +146,8 @@ class ElmoFirmware:
                 e = self.od.entry(m.index, m.subindex)
             except SdoAbortError:
                 raise SdoAbortError(ABORT_NOT_MAPPABLE) from None
-            if not e.mappable or e.bits != m.bits or (receive and not e.writable):
+            if not e.mappable or e.bits != m.bits or (receive and not e.writable) or \
+                    m.index in self.unmappable:
                 raise SdoAbortError(ABORT_NOT_MAPPABLE)
             total += m.bits // 8
         if total > MAX_PDO_BYTES:

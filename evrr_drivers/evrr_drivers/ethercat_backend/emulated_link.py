@@ -22,12 +22,15 @@ READY_TIMEOUT_S = 20.0
 class EmulatedSegment:
     def __init__(self, slaves: int = 1, settings: Mapping[str, Any] | None = None, *,
                  product_code: int | None = None, watchdog_ms: float = 100.0,
-                 rt_priority: int = 0) -> None:
+                 rt_priority: int = 0, reply_delay_us: int = 0,
+                 unmappable: tuple[int, ...] = ()) -> None:
         self.slaves = slaves
         self.settings = dict(settings or {})
         self.product_code = product_code
         self.watchdog_ms = watchdog_ms
         self.rt_priority = rt_priority
+        self.reply_delay_us = reply_delay_us
+        self.unmappable = unmappable
         self.link = NamespaceLink.unique()
         self.process: subprocess.Popen[str] | None = None
         self.stderr = ""  # what the emulator printed, once stopped (diagnostics)
@@ -49,6 +52,10 @@ class EmulatedSegment:
                     "--rt-priority", str(self.rt_priority)]
             if self.product_code is not None:
                 argv += ["--product-code", hex(self.product_code)]
+            if self.reply_delay_us:
+                argv += ["--reply-delay-us", str(self.reply_delay_us)]
+            for index in self.unmappable:
+                argv += ["--unmappable", hex(index)]
             for key, value in self.settings.items():
                 if isinstance(value, bool | int | float | str):  # model objects stay out
                     argv += ["--set", f"{key}={json.dumps(value)}"]

@@ -12,6 +12,7 @@ not answer while the master waits for the answer.
 
     python -m evrr_drivers.ethercat_backend.emulator --netns NS --ifname IF [--slaves N]
         [--product-code 0x30924] [--watchdog-ms 100] [--rt-priority 0] [--set q2_0=-2.0 ...]
+        [--reply-delay-us 0] [--unmappable 0x6078 ...]
 
 prints one line 'ready {json}' once bound; SIGTERM/SIGINT stop it (exit 0); SIGUSR1 makes
 every slave report a sync-manager watchdog error (SAFEOP+ERROR, AL status code 0x001B) and
@@ -36,11 +37,12 @@ from typing import Any
 
 from .elmo_firmware import ElmoFirmware
 from .esc import AL_CODE_WATCHDOG, Esc
-from .frames import ECAT_HEADER, ETH_HEADER, ETHERTYPE_ECAT, datagrams
+from .frames import ECAT_HEADER, ETH_HEADER, ETHERTYPE_ECAT, Cmd, datagrams
 from .sii import SlaveLayout, build_sii
 
 EXIT_BAD_INPUT = 2
 _RETURNED = 0x02  # locally administered bit of the source MAC's first byte
+_LOGICAL = (Cmd.LRD, Cmd.LWR, Cmd.LRW)  # process-data datagrams (--reply-delay-us holds them)
 
 
 class EmulatedChain:
@@ -49,7 +51,7 @@ class EmulatedChain:
 
     def __init__(self, devices: Sequence[Any],
                  layouts: SlaveLayout | Sequence[SlaveLayout] | None = None, *,
-                 watchdog_s: float = 0.1) -> None:
+                 watchdog_s: float = 0.1, unmappable: Sequence[int] = ()) -> None:
         if layouts is None:
             layouts = SlaveLayout()
         if isinstance(layouts, SlaveLayout):
@@ -57,12 +59,14 @@ class EmulatedChain:
         if len(layouts) != len(devices) or not devices:
             raise ValueError("one layout per device, at least one device")
         n = len(devices)
-        self.firmware = [ElmoFirmware(d, lay) for d, lay in zip(devices, layouts, strict=True)]
+        self.firmware = [ElmoFirmware(d, lay, unmappable)
+                         for d, lay in zip(devices, layouts, strict=True)]
         self.slaves = [Esc(build_sii(lay), lay, fw, last_in_chain=i == n - 1,
                            watchdog_s=watchdog_s)
                        for i, (lay, fw) in enumerate(zip(layouts, self.firmware, strict=True))]
         self.frames = 0
         self.ignored = 0
+        self.process_data = False  # the last answered frame carried a logical datagram
 
     def answer(self, frame: bytes) -> bytes | None:
         """The frame as it comes back from the segment, or None (not for us)."""
@@ -76,7 +80,9 @@ class EmulatedChain:
             return None
         start = ETH_HEADER + ECAT_HEADER
         payload = bytearray(frame[start:start + (header & 0x07FF)])
+        self.process_data = False
         for dg in datagrams(payload):
+            self.process_data |= dg.cmd in _LOGICAL
             for esc in self.slaves:
                 dg.adp = struct.unpack_from("<H", payload, dg.offset + 2)[0]  # as it arrives
                 esc.process(payload, dg)
@@ -98,9 +104,10 @@ class EmulatedChain:
 class RawSocketServer:
     """The chain on one interface (of the current network namespace)."""
 
-    def __init__(self, chain: EmulatedChain, ifname: str) -> None:
+    def __init__(self, chain: EmulatedChain, ifname: str, reply_delay_us: int = 0) -> None:
         self.chain = chain
         self.ifname = ifname
+        self.reply_delay_ns = reply_delay_us * 1000
         self.sock = socket.socket(socket.AF_PACKET, socket.SOCK_RAW,
                                   socket.htons(ETHERTYPE_ECAT))
         try:
@@ -123,6 +130,11 @@ class RawSocketServer:
                 continue
             if frame:
                 reply = chain.answer(frame)
+                if reply is not None and self.reply_delay_ns and chain.process_data:
+                    # A slow segment (a long line, a busy host): busy-wait, sleep is coarser.
+                    until = time.perf_counter_ns() + self.reply_delay_ns
+                    while time.perf_counter_ns() < until:
+                        pass
                 if reply is not None:
                     with contextlib.suppress(OSError):  # link down: lost, as on a cable
                         sock.send(reply)
@@ -142,10 +154,13 @@ def make_devices(n: int, settings: Mapping[str, Any]) -> list[Any]:
     from ..sim.backend import SimDrive
 
     out = []
-    for _ in range(n):
+    for _ in range(n + 1):
         sim = SimDrive(dict(settings))
         sim.open()
         out.append(sim.device)
+    # The first step of a drive costs milliseconds (first calls into the plant): a throwaway
+    # drive takes it here, so the first frame in OP is answered as fast as any other.
+    out.pop().step(0, 0)
     return out
 
 
@@ -176,6 +191,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rt-priority", type=int, default=0,
                         help="SCHED_FIFO priority for the answering loop (0: normal); a "
                              "real ESC answers in microseconds whatever the host does")
+    parser.add_argument("--reply-delay-us", type=int, default=0,
+                        help="hold every process-data answer this long (a slow segment, for "
+                             "tests of the master's cycle-time check)")
+    parser.add_argument("--unmappable", type=_int, action="append", default=[],
+                        metavar="INDEX", help="an object the slaves refuse to map into a PDO "
+                        "(e.g. 0x6078), repeatable: a mapping the drive rejects")
     parser.add_argument("--set", type=_setting, action="append", default=[],
                         metavar="KEY=VALUE", help="a simulated-drive setting (JSON value)")
     args = parser.parse_args(argv)
@@ -189,9 +210,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                          revision=args.revision)
     try:
         devices = make_devices(args.slaves, dict(args.set))
-        chain = EmulatedChain(devices, layout, watchdog_s=args.watchdog_ms / 1000.0)
+        chain = EmulatedChain(devices, layout, watchdog_s=args.watchdog_ms / 1000.0,
+                              unmappable=args.unmappable)
         with entered(args.netns or None):
-            server = RawSocketServer(chain, args.ifname)
+            server = RawSocketServer(chain, args.ifname, max(0, args.reply_delay_us))
     except (DriveConfigError, LinkError, OSError, ValueError) as exc:
         print(f"ethercat_emulator: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -134,7 +134,8 @@ class EthercatMaster:
                     f"{state.name} within {timeout:g} s: AL status {al_state_name(s.state)}, "
                     f"AL status code {al_status_text(s.al_status)}", i, s.state, s.al_status)
 
-    def request_state(self, state: AlState) -> None:
+    def request_state(self, state: AlState | int) -> None:
+        """Write AL control of every slave (an int: e.g. SAFEOP | AL_ERROR, the ack)."""
         m = self._m()
         m.state = int(state)
         m.write_state()
@@ -160,10 +161,12 @@ class EthercatMaster:
         self.exchange()
         self.request_state(AlState.OP)
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        # The state is checked before each further exchange: every frame in OP is a period of
+        # the drive (the emulated one steps its plant), so a slave that is OP at once has had
+        # none before the control loop's first (a lockstep run then matches the sim's).
+        while m.state_check(int(AlState.OP), 1000) != int(AlState.OP) and \
+                time.monotonic() < deadline:
             self.exchange()
-            if m.state_check(int(AlState.OP), 1000) == int(AlState.OP):
-                break
             time.sleep(period_s)
         self.require_state(AlState.OP, 0.001)
 

@@ -24,6 +24,29 @@ class LinkError(RuntimeError):
     """The namespace link cannot be made (not root, no `ip`, ...): the message says what."""
 
 
+CAP_NET_ADMIN, CAP_NET_RAW = 12, 13
+
+
+def missing_privileges(emulate: bool) -> list[str]:
+    """What this process lacks for the ethercat backend ([] = nothing): CAP_NET_RAW for the
+    master's raw socket, and for the emulated segment root (namespaces, veth, setns)."""
+    caps = 0
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("CapEff:"):
+                    caps = int(line.split()[1], 16)
+    except OSError:
+        pass
+    out = []
+    if emulate and os.geteuid() != 0:
+        out.append(f"root (uid {os.geteuid()}): ethercat.emulate creates a network namespace "
+                   "and a veth pair (CAP_NET_ADMIN) and opens raw sockets in it")
+    elif not caps >> CAP_NET_RAW & 1:
+        out.append("CAP_NET_RAW (root): the EtherCAT master sends raw Ethernet frames")
+    return out
+
+
 def require_root(what: str) -> None:
     if os.geteuid() != 0:
         raise LinkError(f"{what} needs root (CAP_NET_ADMIN for network namespaces and veth "

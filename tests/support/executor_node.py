@@ -1,0 +1,35 @@
+"""Nodes that declare only the `executor` parameter, for the executor-rule tests
+(evrr_msgs_py.runtime.executor_of): run_nodes logs the one it picked ('executor: <kind>').
+
+Run: python -m tests.support.executor_node [--two] [--ros-args ...]
+  --two: two nodes composed in one process (exec_a, exec_b), as jump_pipeline composes two.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from evrr_msgs_py.params import ParamSpec, declare_parameters
+from evrr_msgs_py.runtime import EXECUTORS, EvrrNode, run_nodes
+
+SPECS = (ParamSpec("executor", "single", "rclpy executor", choices=EXECUTORS),)
+
+
+class ExecutorNode(EvrrNode):
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        declare_parameters(self, SPECS)
+        print(f"READY {self.get_fully_qualified_name()}", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = list(sys.argv if argv is None else argv)
+    two = "--two" in args[1:args.index("--ros-args") if "--ros-args" in args else len(args)]
+    if two:
+        args.remove("--two")
+    names = ["exec_a", "exec_b"] if two else ["exec_a"]
+    return run_nodes(lambda: [ExecutorNode(n) for n in names], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
