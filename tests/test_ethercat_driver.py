@@ -29,7 +29,6 @@ import shutil
 import signal
 import struct
 import subprocess
-import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -559,20 +558,17 @@ def test_evrr_jump_refuses_bad_ethercat_input_and_a_user_without_root(tmp_path: 
     assert bad.returncode == 2, bad.stdout + bad.stderr
     assert "ethercat.interface" in bad.stdout + bad.stderr
     setpriv = shutil.which("setpriv")
-    if setpriv is None:
-        return
-    # A directory user 'nobody' can reach (pytest's tmp_path is root's only).
-    user_dir = Path(tempfile.mkdtemp(prefix="evrr-ethercat-user-"))
-    try:
-        os.chmod(user_dir, 0o777)
-        env = ros_env(DOMAINS.allocate()) | {"HOME": str(user_dir)}
-        user = subprocess.run([setpriv, "--reuid=65534", "--regid=65534", "--clear-groups",
-                               "--inh-caps=-all", *jump, "--out-dir", str(user_dir / "run"),
-                               "--set", "driver_node:ethercat.emulate=true"], cwd=REPO_ROOT,
-                              env=env, capture_output=True, text=True, timeout=120)
-    finally:
-        shutil.rmtree(user_dir, ignore_errors=True)
+    assert setpriv, "setpriv (util-linux) runs evrr_jump without capabilities"
+    # Root without its capabilities (bounding set emptied: the exec'd evrr_jump has none):
+    # what an unprivileged user lacks, whatever the checkout's file modes let another uid read.
+    user = subprocess.run([setpriv, "--inh-caps=-all", "--bounding-set=-all", *jump,
+                           "--out-dir", str(tmp_path / "run"), "--set",
+                           "driver_node:ethercat.emulate=true"], cwd=REPO_ROOT,
+                          env=ros_env(DOMAINS.allocate()), capture_output=True, text=True,
+                          timeout=120)
     text = user.stdout + user.stderr
     assert user.returncode == 2, text
+    assert "lacking CAP_NET_ADMIN, CAP_NET_RAW, CAP_SYS_ADMIN" in text, text
+    assert not (tmp_path / "run").exists(), "refused before the run directory was made"
     assert "--backend ethercat needs root" in text and "network namespace" in text, text
     assert "starting pipeline" not in text, text

@@ -24,27 +24,39 @@ class LinkError(RuntimeError):
     """The namespace link cannot be made (not root, no `ip`, ...): the message says what."""
 
 
-CAP_NET_ADMIN, CAP_NET_RAW = 12, 13
+CAP_NET_ADMIN, CAP_NET_RAW, CAP_SYS_ADMIN = 12, 13, 21  # linux/capability.h bits
+# What each use needs: the master's raw socket; an emulated segment also makes a network
+# namespace (unshare + bind mount: CAP_SYS_ADMIN) and a veth pair in it (CAP_NET_ADMIN).
+_NEEDS = {False: {"CAP_NET_RAW": CAP_NET_RAW},
+          True: {"CAP_NET_ADMIN": CAP_NET_ADMIN, "CAP_NET_RAW": CAP_NET_RAW,
+                 "CAP_SYS_ADMIN": CAP_SYS_ADMIN}}
 
 
-def missing_privileges(emulate: bool) -> list[str]:
-    """What this process lacks for the ethercat backend ([] = nothing): CAP_NET_RAW for the
-    master's raw socket, and for the emulated segment root (namespaces, veth, setns)."""
-    caps = 0
+def effective_capabilities() -> int:
+    """This process's effective capability set (CapEff of /proc/self/status; 0 unreadable)."""
     try:
         with open("/proc/self/status", encoding="ascii") as status:
             for line in status:
                 if line.startswith("CapEff:"):
-                    caps = int(line.split()[1], 16)
+                    return int(line.split()[1], 16)
     except OSError:
         pass
-    out = []
-    if emulate and os.geteuid() != 0:
-        out.append(f"root (uid {os.geteuid()}): ethercat.emulate creates a network namespace "
-                   "and a veth pair (CAP_NET_ADMIN) and opens raw sockets in it")
-    elif not caps >> CAP_NET_RAW & 1:
-        out.append("CAP_NET_RAW (root): the EtherCAT master sends raw Ethernet frames")
-    return out
+    return 0
+
+
+def missing_privileges(emulate: bool) -> list[str]:
+    """What this process lacks for the ethercat backend ([] = nothing), by capability, not by
+    uid: a root whose capabilities were dropped cannot open the socket either."""
+    caps = effective_capabilities()
+    needed = _NEEDS[bool(emulate)]
+    lacking = [name for name, bit in needed.items() if not caps >> bit & 1]
+    if not lacking:
+        return []
+    who = f"uid {os.geteuid()}, lacking {', '.join(lacking)}"
+    if emulate:
+        return [f"root ({who}): ethercat.emulate creates a network namespace and a veth pair "
+                "and opens raw sockets in it"]
+    return [f"root ({who}): the EtherCAT master sends raw Ethernet frames"]
 
 
 def require_root(what: str) -> None:
