@@ -114,8 +114,7 @@ def run_variant(backend: str, n: int, seconds: float, rate: int, warmup: int,
         loop = PeriodicLoop(step, config.rt, name="bench_ethercat",
                             max_cycles=warmup + measured)
         report = loop.start()
-        while loop.running:
-            time.sleep(0.05)
+        loop.join()  # max_cycles ends it
         loop.stop()
         if loop.error is not None:
             raise loop.error

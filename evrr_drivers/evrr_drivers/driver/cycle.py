@@ -317,13 +317,7 @@ class DriverCycle:
         self._publish_state(self._state_cdr(stamp_ns, (fb.motor_angle, fb.motor_speed,
                                                        fb.iq_actual)))
         ch.selector.note_state(stamp_ns)
-        self.last_stamp_ns = stamp_ns
-        if self._publish_truth is not None:
-            truth = self._sim_truth_values()
-            if truth is not None:
-                self._publish_truth(self._truth_cdr(stamp_ns, truth[1]))
-        if self.cycle_hook is not None and self.commanding:
-            self._step_hook(stamp_ns, fb)
+        self._end_cycle(stamp_ns, fb)
 
     def _step_axes(self, deadline_ns: int, wake_ns: int) -> None:
         stamp_ns = wake_ns + self.epoch_offset_ns
@@ -339,13 +333,18 @@ class DriverCycle:
         self._publish_state(self._state_cdr(stamp_ns, values))
         for ch in self._channels:
             ch.selector.note_state(stamp_ns)
+        self._end_cycle(stamp_ns, fbs[0])
+
+    def _end_cycle(self, stamp_ns: int, first: DriveFeedback) -> None:
+        """What both cycle forms do after the state: the ground truth (simulated drives) and
+        the in-process controller, stepped with the first axis."""
         self.last_stamp_ns = stamp_ns
         if self._publish_truth is not None:
             truth = self._sim_truth_values()
             if truth is not None:
                 self._publish_truth(self._truth_cdr(stamp_ns, truth[1]))
         if self.cycle_hook is not None and self.commanding:
-            self._step_hook(stamp_ns, fbs[0])
+            self._step_hook(stamp_ns, first)
 
     def _switch_commanding(self, on: bool) -> None:
         self.commanding = on
