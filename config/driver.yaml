@@ -32,7 +32,7 @@ driver_node:
     cpu_affinity: [-1]              # CPUs for the loop thread, e.g. [1]; [-1] (or []) = no pinning; warns if not permitted
     lock_memory: true               # mlockall(MCL_CURRENT|MCL_FUTURE); warns if not permitted
     spin_us: 0                      # [0, 200] us: wake early and busy-wait to the deadline (CPU for jitter)
-    executor: single                # single | events (rclpy executor for subscriptions and timers)
+    executor: events                # events | single (rclpy executor for subscriptions, services, timers; events: least CPU)
 
     # Clock. realtime: the loop above on the machine's clock (what hardware needs). lockstep
     # (simulated backends only: sim, canopen with canopen.emulate): the driver owns simulation

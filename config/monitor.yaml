@@ -14,4 +14,5 @@ monitor:
     report_max_samples: 120000 # [1000, 1e7] motor-state samples kept for one jump's report
     diagnostics_period: 1.0    # [0.1, 60] s between the monitor's /diagnostics statuses
     executor: events           # events | single | multi (rclpy executor; events costs least CPU per message)
+    sched_priority: 0          # [0, 98] SCHED_FIFO for the monitor's threads in real time, e.g. 30: live lag p99 ~1.5 ms instead of ~15 ms, ~1.3x the CPU; 0 = SCHED_OTHER
     lockstep_lead_ms: 500.0    # [10, 10000] ms: lockstep (use_sim_time): how far the clock may run ahead of the newest recorded motor state

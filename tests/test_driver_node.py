@@ -888,9 +888,10 @@ def test_node_lockstep_non_finite_command_safe_stops(topic_rig, bad):
     assert int(diag["commands_non_finite"]) == 1 and int(diag["commands_ignored_safe_stop"]) > 0
 
 
-def test_node_lockstep_reject_policy_clamp_and_events_executor(topic_rig):
+def test_node_lockstep_reject_policy_clamp_and_single_executor(topic_rig):
+    # The non-default executor (events is the shipped one, every other test's).
     rig = topic_rig(lockstep=True, **SIM_FAST, command_nan_policy="reject", iq_limit_a=10.0,
-                    executor="events")
+                    executor="single")
     _enable_at_hold(rig)
     t0 = rig.newest_stamp()
 

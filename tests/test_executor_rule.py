@@ -128,3 +128,20 @@ def test_jump_controller_and_pipeline_take_it_as_a_parameter(node_process) -> No
     assert code == 2, out[-3000:]
     assert "unknown parameter" in out and "executor" in out, out[-3000:]
     assert "OPERATION_ENABLED" not in out, out[-3000:]
+
+
+@pytest.mark.parametrize("executor", ["single", "events"])
+def test_run_nodes_freezes_the_start_up_heap_before_spinning(executor, node_process) -> None:
+    """Everything built before the spin (rclpy, message types, the nodes) is out of the cyclic
+    collector's view, so a full collection cannot stall the callbacks for tens of ms."""
+    proc = node_process([sys.executable, "-m", "tests.support.executor_node", "--ros-args",
+                         "-p", f"exec_a:executor:={executor}"], name="executor_node")
+    deadline = time.monotonic() + 60.0  # only bounds a hung start
+    while "FROZEN " not in proc.output() and proc.running and time.monotonic() < deadline:
+        time.sleep(0.02)
+    code = proc.stop()
+    out = proc.output()
+    assert code == 0 and "FROZEN " in out, out[-3000:]
+    frozen = int(out.split("FROZEN ", 1)[1].split()[0])
+    # An interpreter with rclpy imported holds tens of thousands of tracked objects.
+    assert frozen > 10_000, out[-3000:]

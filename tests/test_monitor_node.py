@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 import time
@@ -20,7 +21,7 @@ from evrr_msgs_py.params import check_mapping
 from evrr_msgs_py.params_file import load_params_file
 
 from evrr_msgs_py import topics
-from tests.support.ros_processes import TopicProbe, wait_until
+from tests.support.ros_processes import TopicProbe, thread_policies, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -279,3 +280,20 @@ def test_lockstep_permit_waits_for_both_driver_streams(ros_session, node_process
     assert wait_until(lambda: newest_permit() == stamp[199] + lead_ns, 30.0), \
         (newest_permit(), proc.output())
     assert proc.stop(signal.SIGINT, timeout=20) == 0, proc.output()
+
+
+@pytest.mark.parametrize("priority", [0, 30])
+def test_sched_priority_sets_every_monitor_thread_or_none(node_process, tmp_path, priority):
+    """sched_priority 30: every thread of the process (executor, bag writer, Fast DDS's) at
+    SCHED_FIFO 30; 0 (shipped): all left at SCHED_OTHER."""
+    proc = node_process(monitor_argv(tmp_path, bag_dir=str(tmp_path / "bag"),
+                                     sched_priority=priority), name="monitor")
+    assert proc.wait_for_output("monitoring /evrr/motor_state", 30.0), proc.output()
+    out = proc.output()
+    if priority and "not permitted" in out:
+        pytest.skip(f"SCHED_FIFO not permitted on this machine:\n{out}")
+    policies = thread_policies(proc.proc.pid)
+    expected = (os.SCHED_FIFO, priority) if priority else (os.SCHED_OTHER, 0)
+    assert policies and all(v == expected for v in policies.values()), policies
+    assert f"threads at SCHED_FIFO {priority}: " in out, out
+    assert proc.stop() == 0, proc.output()

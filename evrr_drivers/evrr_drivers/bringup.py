@@ -155,8 +155,8 @@ def lockstep_overrides(form: str, operators: Sequence[str] = ()) -> dict[str, di
         # The EventsExecutor: every state waits for its answer, so the executor's cost per
         # callback is the clock's pace (measured: 16 s instead of 29 s for the whole
         # evrr_jump run); it serves callbacks in arrival order, which keeps a drive request
-        # (acknowledged before its command is sent) ahead of that command. (The composed
-        # controller's guard condition needs the SingleThreadedExecutor.)
+        # (acknowledged before its command is sent) ahead of that command. (The shipped
+        # default too; set here so a params file asking for 'single' cannot change it.)
         driver["executor"] = "events"
     return {"driver_node": driver, "jump_controller": {"use_sim_time": "true"},
             "monitor": {"use_sim_time": "true"}}

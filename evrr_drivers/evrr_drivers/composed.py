@@ -8,7 +8,7 @@ published (the driver publishes the commands it applies) for the monitor and the
 
 Each node reads its own params-file section (driver_node:, jump_controller:) and the shared
 '/**' model parameters, exactly as when they run as separate processes. The process's
-executor is the driver's `executor` parameter (-p driver_node:executor:=events): the composed
+executor is the driver's `executor` parameter (-p driver_node:executor:=single): the composed
 controller does not declare one (it runs inside the driver's process and cycle).
 
 Lifecycle: the driver here keeps its own `autostart` (default active): the controller is in

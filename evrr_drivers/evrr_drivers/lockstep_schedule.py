@@ -90,12 +90,28 @@ def expect(ops: ScheduleOps, phases: Iterable[JumpPhase], what: str,
     return phase
 
 
+def await_recorder(ops: ScheduleOps, alive: Callable[[], bool] = lambda: True) -> None:
+    """Before our first permit, so with the clock paused on it: the recorder's first permit.
+    Its later permits are measured against that one, its lead with nothing recorded
+    (RecorderProgress); a reader that matched the recorder late (DDS discovery takes seconds
+    on a loaded machine) would otherwise first see a permit of a running clock, and every
+    recorded_ns after it would fall short by what was recorded until then (seen: 0.599 s, and
+    a run's end 'not recorded' that was)."""
+    if not ops.wait_for(lambda: ops.recorded_ns() >= 0 or not alive(), START_TIMEOUT_S):
+        raise ScheduleError(
+            f"start: no lockstep permit from the recorder within {START_TIMEOUT_S:g} s of wall "
+            "clock (the monitor is a participant: is it running, on this ROS_DOMAIN_ID?)")
+    if not alive():
+        raise ScheduleError("start: a node exited")
+
+
 def start_jump(ops: ScheduleOps, schedule: LockstepSchedule, period_ns: int,
                alive: Callable[[], bool] = lambda: True,
                log: Callable[[str], None] = lambda _text: None) -> None:
     """'position' at position_at, 'start' at start_at; returns in the burst, the clock held
     at start_at."""
     t_pos, t_start, _ = schedule.stamps(period_ns)
+    await_recorder(ops, alive)
     reach(ops, t_pos, START_TIMEOUT_S, "start", alive)
     log(f"positioning at t = {t_pos / NS_PER_S:.3f} s (simulation time)")
     ops.send(JumpCommandKind.POSITION)

@@ -215,6 +215,8 @@ class _GcGuard:
 
     def __init__(self) -> None:
         self._was_enabled = gc.isenabled()
+        # run_nodes froze the start-up heap already: releasing must not bring it back in view.
+        self._was_frozen = gc.get_freeze_count() > 0
 
     def engage(self) -> None:
         gc.collect()
@@ -222,7 +224,8 @@ class _GcGuard:
         gc.disable()
 
     def release(self) -> None:
-        gc.unfreeze()
+        if not self._was_frozen:
+            gc.unfreeze()
         if self._was_enabled:
             gc.enable()
 

@@ -14,6 +14,7 @@ configuration never starts its work.
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -205,6 +206,16 @@ def _fail(message: str, code: int) -> int:
     return code
 
 
+def freeze_startup_heap() -> None:
+    """Move everything built so far (libraries, message types, the typestore, the nodes) out of
+    the cyclic collector's sight: it lives as long as the process. A full collection then walks
+    only what the streams allocate; with ~50 k start-up objects in view one took ~16 ms (more
+    in a loaded process), a stall of every callback that showed as the monitor's live-output lag
+    (bench_monitor: p99 10.9 ms, max 48 ms). Reference cycles made later are still collected."""
+    gc.collect()
+    gc.freeze()
+
+
 def run_node(factory: Callable[[], EvrrNode], argv: Sequence[str] | None = None) -> int:
     """Run one node until SIGINT/SIGTERM or node.request_exit(); return the exit code."""
     return run_nodes(lambda: [factory()], argv)
@@ -249,6 +260,7 @@ def run_nodes(factory: Callable[[], list[EvrrNode]], argv: Sequence[str] | None 
             nodes[0].get_logger().info(f"executor: {executor}")
         for node in nodes:
             exec_.add_node(node)
+        freeze_startup_heap()
 
         spin_until_stopped(exec_, nodes, stop)
         code = max((n.exit_code for n in nodes), default=EXIT_OK)

@@ -1,5 +1,6 @@
 """Nodes that declare only the `executor` parameter, for the executor-rule tests
-(evrr_msgs_py.runtime.executor_of): run_nodes logs the one it picked ('executor: <kind>').
+(evrr_msgs_py.runtime.executor_of): run_nodes logs the one it picked ('executor: <kind>');
+once spinning each prints 'FROZEN <n>', the objects run_nodes froze (freeze_startup_heap).
 
 Run: python -m tests.support.executor_node [--two] [--ros-args ...]
   --two: two nodes composed in one process (exec_a, exec_b), as jump_pipeline composes two.
@@ -7,6 +8,7 @@ Run: python -m tests.support.executor_node [--two] [--ros-args ...]
 
 from __future__ import annotations
 
+import gc
 import sys
 
 from evrr_msgs_py.params import ParamSpec, declare_parameters
@@ -20,6 +22,12 @@ class ExecutorNode(EvrrNode):
         super().__init__(name)
         declare_parameters(self, SPECS)
         print(f"READY {self.get_fully_qualified_name()}", flush=True)
+        # Once spinning: how much of the start-up heap run_nodes took out of the collector's view.
+        self._frozen_timer = self.create_timer(0.05, self._report_frozen)
+
+    def _report_frozen(self) -> None:
+        self._frozen_timer.cancel()
+        print(f"FROZEN {gc.get_freeze_count()}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

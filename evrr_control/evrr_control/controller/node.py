@@ -26,7 +26,6 @@ Exit codes (evrr_msgs_py.runtime): 0 clean, 2 bad parameters (before anything is
 
 from __future__ import annotations
 
-import collections
 import sys
 import time
 from collections.abc import Sequence
@@ -73,6 +72,7 @@ from .config import (
 )
 from .core import CommandResult, StepOutput, make_cycle_hook
 from .factory import ALL_PARAM_SPECS, build_state_machine
+from .outlet import OrderedOutlet
 
 # Lockstep: how long a drive request may take to reach every reader before the answer goes out.
 REQUEST_ACK_TIMEOUT = Duration(seconds=5.0)
@@ -115,13 +115,13 @@ class JumpControllerNode(EvrrNode):
         # Last state: monotonic receive time [s], or (lockstep) its simulation-time stamp.
         self._last_rx = self._stale_clock()
         self._bad_states = 0
-        self._effects: collections.deque[StepOutput] = collections.deque()
-        self._effects_ready = None
+        self._outlet: OrderedOutlet[PhaseTransition] | None = None
         if composed:
-            # The loop thread only enqueues and triggers; the executor publishes. A guard
-            # condition wakes it only when there is something to publish (a polling timer would
-            # contend for the GIL with the 1 kHz loop all the time).
-            self._effects_ready = self.create_guard_condition(self._drain_effects)
+            # The loop thread only enqueues; a thread of the outlet's publishes, in order (every
+            # transition goes through it, whichever thread made it), with any executor.
+            self._outlet = OrderedOutlet(
+                self._publish_transition, f"{name}-transitions",
+                lambda exc: log.error(f"phase transition not published: {exc}"))
         else:
             # Before the motor state: a status and a state ready together are served in
             # creation order, and the driver sends status n before state n.
@@ -163,6 +163,10 @@ class JumpControllerNode(EvrrNode):
                  f", threads at SCHED_FIFO {priority}: {len(self._raised_threads)}")
 
     def close(self) -> None:
+        # After the driver's close (run_nodes closes in reverse): its last cycles' transitions
+        # are queued by now and published before the publishers go.
+        if self._outlet is not None and not self._outlet.close():
+            self.get_logger().warning("phase transitions still queued at close")
         restore_threads(self._raised_threads)
         self._raised_threads = []
 
@@ -238,9 +242,8 @@ class JumpControllerNode(EvrrNode):
                 # Straight to the cycle: applied at the next one, like the command.
                 self._cycle.submit_request(out.drive_request)
                 out = StepOutput(out.iq_command, out.q2, out.omega_j, out.transition)
-            if out.transition is not None or out.drive_request is not None:
-                self._effects.append(out)
-                self._effects_ready.trigger()
+            if out.transition is not None:
+                self._outlet.put(out.transition)
 
         def drive_status():
             cycle = self._cycle
@@ -248,10 +251,6 @@ class JumpControllerNode(EvrrNode):
             return cycle.status if cycle is not None else None
 
         return make_cycle_hook(self.machine, on_output=on_output, drive_status=drive_status)
-
-    def _drain_effects(self) -> None:
-        while self._effects:
-            self._publish_effects(self._effects.popleft())
 
     def _on_drive_status(self, msg) -> None:
         try:
@@ -313,7 +312,10 @@ class JumpControllerNode(EvrrNode):
         if out.drive_request is not None:
             self._request(out.drive_request)
         if out.transition is not None:
-            self._publish_transition(out.transition)
+            if self._outlet is not None:
+                self._outlet.put(out.transition)
+            else:
+                self._publish_transition(out.transition)
 
     def _request(self, kind: DriveRequestKind) -> None:
         if self._cycle is not None:  # composed: the driver's cycle takes it directly

@@ -47,6 +47,7 @@ from evrr_msgs_py.runtime import (
     EvrrNode,
     run_node,
 )
+from evrr_msgs_py.sched import raise_threads, restore_threads
 from evrr_msgs_py.stamps import header_stamp_ns, time_from_ns
 from rclpy.clock import Clock, ClockType
 from rclpy.serialization import deserialize_message
@@ -95,6 +96,11 @@ MONITOR_PARAM_SPECS: list[ParamSpec] = [
               unit="s", min=0.1, max=60.0),
     ParamSpec("executor", "events", "rclpy executor (events: least CPU per message)",
               choices=EXECUTORS),
+    ParamSpec("sched_priority", 0,
+              "SCHED_FIFO priority of the monitor's threads in real time, e.g. 30 (below the "
+              "driver's 40 and 50): live outputs' lag p99 ~15 ms -> ~1.5 ms, for ~1.3x the CPU "
+              "(a wake-up per message instead of batches; bench_monitor); 0: SCHED_OTHER. Not "
+              "in lockstep", min=0, max=98),
     ParamSpec("lockstep_lead_ms", 500.0, "lockstep (use_sim_time): how far simulation time may "
               "run ahead of the newest recorded motor state; at most a quarter of "
               "subscription_depth cycles at 2 kHz", unit="ms", min=10.0, max=10_000.0),
@@ -204,7 +210,16 @@ class MonitorNode(EvrrNode):
             self._update_permit()  # ready: the clock may start
             self.create_timer(PERMIT_RECHECK_S, self._update_permit,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # Last, so the bag writer's and the middleware's threads exist. Not in lockstep:
+        # nothing there is real time.
+        priority = 0 if self.lockstep else int(values["sched_priority"])
+        self._raised_threads: list[int] = []
+        if priority:
+            self._raised_threads, warnings = raise_threads(priority)
+            for warning in warnings:
+                self.get_logger().warning(warning)
         self.get_logger().info(
+            f"threads at SCHED_FIFO {priority}: {len(self._raised_threads)}; "
             f"monitoring {topics.MOTOR_STATE.name}; K_T={platform.kt:.5g} N m/A, "
             f"M={self.model.total_mass:.4g} kg; "
             + (f"recording to {self.recorder.bag_dir.resolve()}" if self.recorder
@@ -446,6 +461,8 @@ class MonitorNode(EvrrNode):
             self.get_logger().info(
                 f"bag closed: {summary.bag_dir.resolve()} ({summary.message_count} messages: "
                 f"{counts}; dropped {summary.dropped})")
+        restore_threads(self._raised_threads)
+        self._raised_threads = []
 
 
 class _RawInput:

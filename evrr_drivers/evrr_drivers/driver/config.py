@@ -139,7 +139,9 @@ DRIVER_PARAM_SPECS: list[ParamSpec] = [
     ParamSpec("spin_us", 0,
               "wake this early and busy-wait to the deadline (trades CPU for wake-up jitter)",
               "us", min=0, max=200),
-    ParamSpec("executor", "single", "rclpy executor serving subscriptions and timers",
+    ParamSpec("executor", "events",
+              "rclpy executor serving subscriptions, services and timers (events: rclpy's "
+              "EventsExecutor, a third of the single executor's CPU per message)",
               choices=("single", "events")),
     ParamSpec("clock", "realtime",
               "realtime: the 1 kHz loop on the machine's clock (hardware); lockstep: simulated "
