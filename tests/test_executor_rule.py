@@ -136,9 +136,7 @@ def test_run_nodes_freezes_the_start_up_heap_before_spinning(executor, node_proc
     collector's view, so a full collection cannot stall the callbacks for tens of ms."""
     proc = node_process([sys.executable, "-m", "tests.support.executor_node", "--ros-args",
                          "-p", f"exec_a:executor:={executor}"], name="executor_node")
-    deadline = time.monotonic() + 60.0  # only bounds a hung start
-    while "FROZEN " not in proc.output() and proc.running and time.monotonic() < deadline:
-        time.sleep(0.02)
+    proc.wait_for_output("FROZEN ", 60.0)  # the bound only ends a hung start
     code = proc.stop()
     out = proc.output()
     assert code == 0 and "FROZEN " in out, out[-3000:]
