@@ -210,8 +210,9 @@ def freeze_startup_heap() -> None:
     """Move everything built so far (libraries, message types, the typestore, the nodes) out of
     the cyclic collector's sight: it lives as long as the process. A full collection then walks
     only what the streams allocate; with ~50 k start-up objects in view one took ~16 ms (more
-    in a loaded process), a stall of every callback that showed as the monitor's live-output lag
-    (bench_monitor: p99 10.9 ms, max 48 ms). Reference cycles made later are still collected."""
+    in a loaded process), a stall of every callback of the process. (It did not move the
+    monitor's live-output lag: that is scheduling, see the monitor's sched_priority.) Reference
+    cycles made later are still collected."""
     gc.collect()
     gc.freeze()
 
